@@ -30,6 +30,11 @@ pub use lqr::backward;
 pub use model::{Batch, LinearGaussian, LocalModel};
 pub use regression::{fit, CostModel, Fit};
 
+/// The paper's choice of `v` in the distance cost (Guérin et al. 2016, its Table I).
+pub const DEFAULT_V: f64 = 0.1;
+/// The paper's choice of `alpha` in the distance cost.
+pub const DEFAULT_ALPHA: f64 = 1e-7;
+
 /// The paper's distance cost `l(d) = d^2 + v log(d^2 + alpha)`.
 pub fn distance_cost(d: f64, v: f64, alpha: f64) -> f64 {
     d * d + v * (d * d + alpha).ln()

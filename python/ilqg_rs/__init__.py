@@ -10,6 +10,8 @@ horizon ``T``, samples ``N``. Arrays are float64, C-order.
 from __future__ import annotations
 
 from ilqg_rs._core import (
+    DEFAULT_ALPHA,
+    DEFAULT_V,
     ETA_MAX,
     ETA_MIN,
     EnvelopeViolation,
@@ -31,6 +33,8 @@ from ilqg_rs.learn import History, Trajectories, learn, run_rollouts
 from ilqg_rs.learner import Learner
 
 __all__ = [
+    "DEFAULT_ALPHA",
+    "DEFAULT_V",
     "ETA_MAX",
     "ETA_MIN",
     "EnvelopeViolation",

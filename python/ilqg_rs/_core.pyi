@@ -40,6 +40,8 @@ __all__ = [
     "EnvelopeViolation",
     "ETA_MIN",
     "ETA_MAX",
+    "DEFAULT_ALPHA",
+    "DEFAULT_V",
 ]
 
 _Array: TypeAlias = NDArray[np.float64]
@@ -52,6 +54,10 @@ ETA_MIN: Final = 1e-08
 """Smallest eta the eta search tries (it grows eta by 10 from here until Q_uu is PD)."""
 ETA_MAX: Final = 1e16
 """Largest eta the eta search tries; a large eta returns (nearly) the old controller."""
+DEFAULT_V: Final = 0.1
+"""The paper's ``v`` of the distance cost ``l(d) = d^2 + v log(d^2 + alpha)``."""
+DEFAULT_ALPHA: Final = 1e-7
+"""The paper's ``alpha`` of the distance cost."""
 
 class NotPositiveDefinite(ValueError):
     """Q_uu of the backward pass is not positive definite for this eta.
