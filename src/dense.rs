@@ -4,10 +4,10 @@
 //! products spend most of their time on allocation and dispatch. These loops work on the
 //! column-major storage directly, so the inner loops run over contiguous columns.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 
 /// `out = a b` on column-major slices: `a (rows, inner)`, `b (inner, cols)`, `out (rows, cols)`.
-pub fn gemm(rows: usize, inner: usize, cols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
+pub(crate) fn gemm(rows: usize, inner: usize, cols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
     debug_assert!(a.len() >= rows * inner && b.len() >= inner * cols && out.len() >= rows * cols);
     for j in 0..cols {
         let out_col = &mut out[j * rows..(j + 1) * rows];
@@ -23,7 +23,7 @@ pub fn gemm(rows: usize, inner: usize, cols: usize, a: &[f64], b: &[f64], out: &
 }
 
 /// `out = a b`.
-pub fn mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+pub(crate) fn mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
     let (rows, inner) = a.shape();
     debug_assert_eq!(b.nrows(), inner);
     debug_assert_eq!(out.shape(), (rows, b.ncols()));
@@ -31,7 +31,7 @@ pub fn mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
 }
 
 /// `out = a' b`.
-pub fn tr_mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+pub(crate) fn tr_mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
     let (inner, rows) = a.shape();
     let cols = b.ncols();
     debug_assert_eq!(b.nrows(), inner);
@@ -46,7 +46,7 @@ pub fn tr_mul_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
 }
 
 /// `a' a` (symmetric: the lower triangle's dots, mirrored).
-pub fn gram(a: &DMatrix<f64>) -> DMatrix<f64> {
+pub(crate) fn gram(a: &DMatrix<f64>) -> DMatrix<f64> {
     let (rows, cols) = a.shape();
     let s = a.as_slice();
     let mut out = DMatrix::zeros(cols, cols);
@@ -62,21 +62,21 @@ pub fn gram(a: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 /// `a' b`, new matrix.
-pub fn tr_mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+pub(crate) fn tr_mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     let mut out = DMatrix::zeros(a.ncols(), b.ncols());
     tr_mul_into(a, b, &mut out);
     out
 }
 
 /// `a b`, new matrix.
-pub fn mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+pub(crate) fn mul(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     let mut out = DMatrix::zeros(a.nrows(), b.ncols());
     mul_into(a, b, &mut out);
     out
 }
 
 /// `out = a b'`.
-pub fn mul_tr_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+pub(crate) fn mul_tr_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
     let (rows, inner) = a.shape();
     let cols = b.nrows();
     debug_assert_eq!(b.ncols(), inner);
@@ -96,7 +96,7 @@ pub fn mul_tr_into(a: &DMatrix<f64>, b: &DMatrix<f64>, out: &mut DMatrix<f64>) {
 }
 
 /// `out = a x`.
-pub fn mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
+pub(crate) fn mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
     let rows = a.nrows();
     debug_assert_eq!(x.len(), a.ncols());
     let a = a.as_slice();
@@ -109,7 +109,7 @@ pub fn mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
 }
 
 /// `out = a' x`.
-pub fn tr_mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
+pub(crate) fn tr_mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
     let inner = a.nrows();
     debug_assert_eq!(x.len(), inner);
     let a = a.as_slice();
@@ -120,7 +120,7 @@ pub fn tr_mul_vec_into(a: &DMatrix<f64>, x: &[f64], out: &mut [f64]) {
 
 /// Solves `L L' X = B` in place for a lower-triangular `l (m, m)` (upper part ignored) and
 /// `b (m, cols)`, column-major.
-pub fn cholesky_solve(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
+pub(crate) fn cholesky_solve(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
     for c in 0..cols {
         let x = &mut b[c * m..(c + 1) * m];
         // L y = b: forward substitution, column-oriented (contiguous columns of L).
@@ -140,7 +140,7 @@ pub fn cholesky_solve(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
 }
 
 /// `L^-1` of a lower-triangular `l (m, m)` (upper part ignored), column-major, lower-triangular.
-pub fn lower_inverse(m: usize, l: &[f64]) -> Vec<f64> {
+pub(crate) fn lower_inverse(m: usize, l: &[f64]) -> Vec<f64> {
     let mut inv = vec![0.0; m * m];
     for c in 0..m {
         let x = &mut inv[c * m..(c + 1) * m];
@@ -157,12 +157,12 @@ pub fn lower_inverse(m: usize, l: &[f64]) -> Vec<f64> {
 }
 
 /// `sum_ij a_ij b_ij` (= `tr(a' b)`).
-pub fn frobenius_dot(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
+pub(crate) fn frobenius_dot(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     dot(a.as_slice(), b.as_slice())
 }
 
 /// `a . b` with four partial sums, so the loop pipelines (a float sum is otherwise sequential).
-pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     debug_assert_eq!(a.len(), b.len());
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
@@ -179,11 +179,17 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
-/// `x' a x`.
-pub fn quadratic_form(a: &DMatrix<f64>, x: &DVector<f64>) -> f64 {
-    let n = x.len();
-    let a = a.as_slice();
-    (0..n).map(|j| x[j] * dot(&a[j * n..(j + 1) * n], x.as_slice())).sum()
+/// `(A + A') / 2`.
+pub(crate) fn symmetrize(mut a: DMatrix<f64>) -> DMatrix<f64> {
+    let n = a.nrows();
+    for i in 0..n {
+        for j in (i + 1)..n {
+            let mean = 0.5 * (a[(i, j)] + a[(j, i)]);
+            a[(i, j)] = mean;
+            a[(j, i)] = mean;
+        }
+    }
+    a
 }
 
 #[cfg(test)]
@@ -225,7 +231,5 @@ mod tests {
         let mut w = vec![0.0; 4];
         tr_mul_vec_into(&a, z.as_slice(), &mut w);
         assert!((DVector::from_vec(w) - a.transpose() * &z).amax() < 1e-14);
-        let s = &a * a.transpose();
-        assert!((quadratic_form(&s, &z) - (z.transpose() * &s * &z)[0]).abs() < 1e-12);
     }
 }

@@ -13,11 +13,15 @@
 //! box (the arm is already farther than `max_step` from the allowed range) and NaN/Inf are
 //! always errors, never passed through.
 
+use serde::de::Error as _;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
 use crate::error::{invalid, shape_error, CoreError, Result};
-use crate::model::check_finite;
+use crate::validate::check_finite;
 
 /// What [`SafetyEnvelope::apply`] does with a command outside the envelope.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum EnvelopeMode {
     /// Clamp each joint into its allowed box.
     Clip,
@@ -46,7 +50,10 @@ impl EnvelopeMode {
 /// Joint limits, maximum step and maximum distance from a center, each `(m,)`.
 ///
 /// Fields are private so that every envelope is a validated one; read them with the getters.
-#[derive(Debug, Clone, PartialEq)]
+/// A deserialised envelope passes [`SafetyEnvelope::new`]'s checks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// remote = "Self": the derives become inherent functions; the trait impls below add the checks.
+#[serde(remote = "Self", deny_unknown_fields)]
 pub struct SafetyEnvelope {
     low: Vec<f64>,
     high: Vec<f64>,
@@ -54,6 +61,20 @@ pub struct SafetyEnvelope {
     center: Option<Vec<f64>>,
     max_distance: Option<Vec<f64>>,
     mode: EnvelopeMode,
+}
+
+impl Serialize for SafetyEnvelope {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        SafetyEnvelope::serialize(self, s)
+    }
+}
+
+impl<'de> Deserialize<'de> for SafetyEnvelope {
+    /// Reads an envelope and checks it as [`SafetyEnvelope::new`] does.
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let e = SafetyEnvelope::deserialize(d)?;
+        Self::new(e.low, e.high, e.max_step, e.center, e.max_distance, e.mode).map_err(D::Error::custom)
+    }
 }
 
 impl SafetyEnvelope {

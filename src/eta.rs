@@ -11,7 +11,8 @@
 use crate::error::{CoreError, Result};
 use crate::kl::kl_divergence;
 use crate::lqr::{backward_with, KlTerms};
-use crate::model::{LinearGaussian, LocalModel};
+use crate::controller::LinearGaussian;
+use crate::model::LocalModel;
 
 pub const ETA_MIN: f64 = 1e-8;
 pub const ETA_MAX: f64 = 1e16;

@@ -16,9 +16,10 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::dense::{dot, frobenius_dot, gemm, mul_into, mul_tr_into, mul_vec_into};
+use crate::controller::LinearGaussian;
+use crate::dense::{dot, frobenius_dot, gemm, mul_into, mul_tr_into, mul_vec_into, symmetrize};
 use crate::error::Result;
-use crate::model::{symmetrize, LinearGaussian, LocalModel};
+use crate::model::LocalModel;
 
 /// Means `(T+1, n)` and covariances `(T+1, n, n)` of the state marginals under `controller`.
 ///

@@ -8,7 +8,9 @@
 //! [`envelope`] the safety envelope every command for an arm passes.
 //! `python.rs` (feature `python`) is the only module that knows about Python.
 
-pub mod dense;
+pub mod batch;
+pub mod controller;
+mod dense;
 pub mod envelope;
 pub mod error;
 pub mod eta;
@@ -17,6 +19,8 @@ pub mod learner;
 pub mod lqr;
 pub mod model;
 pub mod regression;
+mod serialize;
+mod validate;
 
 #[cfg(feature = "python")]
 mod python;
@@ -27,10 +31,13 @@ pub use eta::{solve_eta, solve_eta_with, Solution};
 pub use kl::{expected_cost, kl_divergence, state_marginals};
 pub use learner::{Config, Learner, StepRule, Update};
 pub use lqr::backward;
-pub use model::{Batch, LinearGaussian, LocalModel};
+pub use batch::Batch;
+pub use controller::LinearGaussian;
+pub use model::LocalModel;
 pub use regression::{fit, CostModel, Fit};
 
-/// The paper's choice of `v` in the distance cost (Guérin et al. 2016, its Table I).
+/// The paper's choice of `v` in the distance cost (Guérin et al. 2016, its Table I). The
+/// Python signatures write it out (a test checks that they agree).
 pub const DEFAULT_V: f64 = 0.1;
 /// The paper's choice of `alpha` in the distance cost.
 pub const DEFAULT_ALPHA: f64 = 1e-7;

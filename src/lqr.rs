@@ -15,9 +15,10 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
-use crate::dense::{cholesky_solve, dot, gemm, mul_into, tr_mul_into, tr_mul_vec_into};
+use crate::controller::LinearGaussian;
+use crate::dense::{cholesky_solve, dot, gemm, mul_into, symmetrize, tr_mul_into, tr_mul_vec_into};
 use crate::error::{CoreError, Result};
-use crate::model::{symmetrize, LinearGaussian, LocalModel};
+use crate::model::LocalModel;
 
 /// One backward step's result: the new controller's step `t` and the value function at `t`.
 pub struct Step {

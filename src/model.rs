@@ -1,279 +1,68 @@
-//! The shared types: the time-varying linear-Gaussian controller, the local linear-quadratic
-//! model, and a borrowed view of a batch of sampled trajectories, with their shape checks.
+//! The local linear-Gaussian dynamics and quadratic cost that the regressions fit and the
+//! backward pass and the KL read.
 //!
-//! Notation: state `x` (n), action `u` (m), `z = [x; u]` (n+m), horizon `T`, samples `N`.
-//! The controller is `u_t ~ N(K_t x_t + k_t, S_t)`, `t = 0..T-1`.
+//! Notation: state `x` (n), action `u` (m), `z = [x; u]` (n+m), horizon `T`.
 
-use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
+use nalgebra::{DMatrix, DVector};
+use serde::de::Error as _;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::dense::{lower_inverse, mul_tr_into};
-use crate::envelope::SafetyEnvelope;
-use crate::error::{shape_error, CoreError, Result};
-
-/// Relative tolerance for the symmetry check of covariances given as input.
-const SYMMETRY_TOLERANCE: f64 = 1e-8;
-
-/// `u_t ~ N(K_t x_t + k_t, S_t)` for `t = 0..T-1`.
-///
-/// Besides `S_t` it keeps a square root `A_t` (`A_t A_t' = S_t`, triangular), the precision
-/// `S_t^-1` and `log det S_t`, all derived from one factorisation: of `S_t` when built from a
-/// covariance, of `Q_uu = S_t^-1` when built by the backward pass.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LinearGaussian {
-    /// `K_t`, each `(m, n)`.
-    pub gains: Vec<DMatrix<f64>>,
-    /// `k_t`, each `(m,)`.
-    pub offsets: Vec<DVector<f64>>,
-    /// `S_t`, each `(m, m)`, symmetric positive definite.
-    pub cov: Vec<DMatrix<f64>>,
-    /// Triangular `A_t` with `A_t A_t' = S_t`; actions are `K x + k + A ε`, `ε ~ N(0, I)`.
-    pub sqrt_cov: Vec<DMatrix<f64>>,
-    /// `S_t^-1`.
-    pub precision: Vec<DMatrix<f64>>,
-    /// `log det S_t`.
-    pub log_det_cov: Vec<f64>,
-    /// The safety envelope [`LinearGaussian::act`] applies (requires `m = n`: the action is the
-    /// joint target, the state the current joints); `None` for a plain controller.
-    pub envelope: Option<SafetyEnvelope>,
-}
-
-impl LinearGaussian {
-    /// Builds a controller from gains `(T, m, n)`, offsets `(T, m)` and covariances `(T, m, m)`.
-    ///
-    /// # Errors
-    /// `Shape` for inconsistent sizes, `NonFinite`, `BadCovariance` when a `S_t` is not
-    /// symmetric or not positive definite.
-    pub fn new(
-        gains: Vec<DMatrix<f64>>,
-        offsets: Vec<DVector<f64>>,
-        cov: Vec<DMatrix<f64>>,
-    ) -> Result<Self> {
-        let horizon = gains.len();
-        if horizon == 0 {
-            return Err(shape_error("K", "(T, m, n) with T >= 1".into(), "T = 0".into()));
-        }
-        let (m, n) = gains[0].shape();
-        if m == 0 || n == 0 {
-            return Err(shape_error("K", "(T, m, n) with m, n >= 1".into(), format!("(T, {m}, {n})")));
-        }
-        if offsets.len() != horizon || cov.len() != horizon {
-            return Err(shape_error(
-                "k/cov",
-                format!("T = {horizon} steps like K"),
-                format!("{} and {}", offsets.len(), cov.len()),
-            ));
-        }
-        for t in 0..horizon {
-            check_matrix("K", t, &gains[t], m, n)?;
-            check_vector("k", t, &offsets[t], m)?;
-            check_matrix("cov", t, &cov[t], m, m)?;
-        }
-        let mut sqrt_cov = Vec::with_capacity(horizon);
-        let mut precision = Vec::with_capacity(horizon);
-        let mut log_det_cov = Vec::with_capacity(horizon);
-        for (t, s) in cov.iter().enumerate() {
-            check_symmetric("cov", Some(t), s)?;
-            let chol = Cholesky::new(s.clone()).ok_or_else(|| CoreError::BadCovariance {
-                name: "cov".into(),
-                step: Some(t),
-                message: "not positive definite".into(),
-            })?;
-            let l = chol.l();
-            log_det_cov.push(2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
-            precision.push(symmetrize(chol.inverse()));
-            sqrt_cov.push(l);
-        }
-        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
-    }
-
-    /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
-    /// `S = L^-T L^-1`, `A = L^-T` (upper triangular), no second factorisation; the precision
-    /// is `Q_uu` itself.
-    pub(crate) fn from_precision_factors(
-        gains: Vec<DMatrix<f64>>,
-        offsets: Vec<DVector<f64>>,
-        factors: Vec<(DMatrix<f64>, Cholesky<f64, nalgebra::Dyn>)>,
-    ) -> Self {
-        let horizon = factors.len();
-        let mut cov = Vec::with_capacity(horizon);
-        let mut sqrt_cov = Vec::with_capacity(horizon);
-        let mut precision = Vec::with_capacity(horizon);
-        let mut log_det_cov = Vec::with_capacity(horizon);
-        for (q_uu, chol) in factors {
-            let l = chol.l();
-            let m = l.nrows();
-            // L^-1 by triangular solves; the factor is invertible (positive diagonal).
-            let a = DMatrix::from_column_slice(m, m, &lower_inverse(m, l.as_slice())).transpose();
-            let mut s = DMatrix::zeros(m, m);
-            mul_tr_into(&a, &a, &mut s);
-            cov.push(symmetrize(s));
-            log_det_cov.push(-2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
-            precision.push(q_uu);
-            sqrt_cov.push(a);
-        }
-        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
-    }
-
-    /// Reassembles a controller from all its stored parts (used to unpickle exactly).
-    ///
-    /// Checks shapes, finiteness and symmetry, and that the parts agree: `A A' = S` (relative
-    /// to `|S|`) and `log det S = 2 sum log |A_ii|` to 1e-6, `A' P A = I` to 1e-4 (its rounding
-    /// grows with the condition number). No refactorisation: an ill-conditioned covariance
-    /// from the backward pass round-trips as is.
-    ///
-    /// # Errors
-    /// `Shape`, `NonFinite`, `BadCovariance` when the parts disagree.
-    pub fn from_parts(
-        gains: Vec<DMatrix<f64>>,
-        offsets: Vec<DVector<f64>>,
-        cov: Vec<DMatrix<f64>>,
-        sqrt_cov: Vec<DMatrix<f64>>,
-        precision: Vec<DMatrix<f64>>,
-        log_det_cov: Vec<f64>,
-    ) -> Result<Self> {
-        let horizon = gains.len();
-        if horizon == 0 {
-            return Err(shape_error("K", "(T, m, n) with T >= 1".into(), "T = 0".into()));
-        }
-        let (m, n) = gains[0].shape();
-        for (name, len) in [("k", offsets.len()), ("cov", cov.len()), ("sqrt_cov", sqrt_cov.len()), ("precision", precision.len()), ("log_det_cov", log_det_cov.len())] {
-            if len != horizon {
-                return Err(shape_error(name, format!("T = {horizon} steps like K"), format!("{len} steps")));
-            }
-        }
-        check_finite("log_det_cov", &log_det_cov)?;
-        for t in 0..horizon {
-            check_matrix("K", t, &gains[t], m, n)?;
-            check_vector("k", t, &offsets[t], m)?;
-            check_matrix("cov", t, &cov[t], m, m)?;
-            check_matrix("sqrt_cov", t, &sqrt_cov[t], m, m)?;
-            check_matrix("precision", t, &precision[t], m, m)?;
-            check_symmetric("cov", Some(t), &cov[t])?;
-            check_symmetric("precision", Some(t), &precision[t])?;
-            let a = &sqrt_cov[t];
-            let factor_error = (a * a.transpose() - &cov[t]).amax() / cov[t].amax().max(1e-300);
-            let inverse_error = (a.transpose() * &precision[t] * a - DMatrix::identity(m, m)).amax();
-            let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
-            let triangular = (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
-            if !(factor_error <= 1e-6 && inverse_error <= 1e-4 && triangular && (log_det - log_det_cov[t]).abs() <= 1e-6 * (1.0 + log_det.abs())) {
-                return Err(invalid_factor(t));
-            }
-        }
-        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
-    }
-
-    /// The initial controller of the method: `K_t = 0`, `k_t = u0`, `S_t = cov_ini * I`.
-    ///
-    /// # Errors
-    /// `Invalid` when `cov_ini` is not positive and finite, `NonFinite` for `u0`.
-    pub fn initial(horizon: usize, state_dim: usize, u0: &DVector<f64>, cov_ini: f64) -> Result<Self> {
-        if !(cov_ini.is_finite() && cov_ini > 0.0) {
-            return Err(crate::error::invalid("cov_ini", format!("expected a positive finite number, got {cov_ini}")));
-        }
-        let m = u0.len();
-        Self::new(
-            vec![DMatrix::zeros(m, state_dim); horizon],
-            vec![u0.clone(); horizon],
-            vec![DMatrix::identity(m, m) * cov_ini; horizon],
-        )
-    }
-
-    pub fn horizon(&self) -> usize {
-        self.gains.len()
-    }
-    pub fn state_dim(&self) -> usize {
-        self.gains[0].ncols()
-    }
-    pub fn action_dim(&self) -> usize {
-        self.gains[0].nrows()
-    }
-
-    /// A copy carrying `envelope` (or none).
-    ///
-    /// # Errors
-    /// `Shape` unless the envelope has `m` joints and the controller `m = n`.
-    pub fn with_envelope(&self, envelope: Option<SafetyEnvelope>) -> Result<Self> {
-        if let Some(e) = &envelope {
-            let (m, n) = (self.action_dim(), self.state_dim());
-            if e.dim() != m || m != n {
-                return Err(shape_error(
-                    "envelope",
-                    format!("{m} joints for a controller with m = n (the state is the joints), (T, m, n) = (T, {m}, {n})"),
-                    format!("{} joints", e.dim()),
-                ));
-            }
-        }
-        Ok(Self { envelope, ..self.clone() })
-    }
-
-    /// The action at step `t` for the state `x` `(n,)` into `out` `(m,)`: `K_t x + k_t + A_t ε`
-    /// (`noise = Some(ε)`, `(m,)`) or the mean (`None`), then passed through the envelope with
-    /// `x` as the current joints; whether the envelope changed it.
-    ///
-    /// # Errors
-    /// `Envelope` (refused or empty box), `NonFinite` for NaN/Inf in `x` or the action.
-    pub fn act(&self, t: usize, x: &[f64], noise: Option<&[f64]>, out: &mut [f64]) -> Result<bool> {
-        self.act_into(t, x, noise, out);
-        match &self.envelope {
-            Some(e) => e.apply(out, x),
-            None => check_finite("u", out).map(|()| false),
-        }
-    }
-
-    /// `u = K_t x + k_t + A_t ε` for one state; `noise = None` gives the mean action. Ignores
-    /// the envelope (the learner's own use); commands for an arm go through [`Self::act`].
-    pub fn act_into(&self, t: usize, x: &[f64], noise: Option<&[f64]>, out: &mut [f64]) {
-        let (m, n) = (self.action_dim(), self.state_dim());
-        let gain = &self.gains[t];
-        let a = &self.sqrt_cov[t];
-        for i in 0..m {
-            let mut value = self.offsets[t][i];
-            for j in 0..n {
-                value += gain[(i, j)] * x[j];
-            }
-            if let Some(eps) = noise {
-                for j in 0..m {
-                    value += a[(i, j)] * eps[j];
-                }
-            }
-            out[i] = value;
-        }
-    }
-}
-
-fn invalid_factor(t: usize) -> CoreError {
-    CoreError::BadCovariance {
-        name: "sqrt_cov".into(),
-        step: Some(t),
-        message: "stored factor, precision or log-determinant disagrees with cov".into(),
-    }
-}
+use crate::controller::LinearGaussian;
+use crate::error::{shape_error, Result};
+use crate::serialize;
+use crate::validate::{check_matrix, check_psd, check_symmetric, check_vector};
 
 /// The local linear-Gaussian dynamics and quadratic cost, in absolute coordinates:
 ///
 /// * dynamics `x_{t+1} = F_t z_t + f_t + w_t`, `w_t ~ N(0, dyn_cov_t)`, `t = 0..T-1`;
 /// * stage cost `1/2 z' C_t z + c_t' z` for `t = 0..T-1`, final cost `1/2 x' C_T x + c_T' x`;
 /// * start distribution `x_0 ~ N(x0_mean, x0_cov)`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// remote = "Self": the derives become inherent functions; the trait impls below add the checks.
+#[serde(remote = "Self", deny_unknown_fields)]
 pub struct LocalModel {
     /// `F_t`, each `(n, n+m)`.
+    #[serde(rename = "F", with = "serialize::matrices")]
     pub dyn_matrix: Vec<DMatrix<f64>>,
     /// `f_t`, each `(n,)`.
+    #[serde(rename = "f", with = "serialize::vectors")]
     pub dyn_offset: Vec<DVector<f64>>,
     /// Residual covariance of the dynamics, each `(n, n)`, symmetric PSD.
+    #[serde(with = "serialize::matrices")]
     pub dyn_cov: Vec<DMatrix<f64>>,
     /// `C_t`, each `(n+m, n+m)`, symmetric.
+    #[serde(with = "serialize::matrices")]
     pub cost_zz: Vec<DMatrix<f64>>,
     /// `c_t`, each `(n+m,)`.
+    #[serde(with = "serialize::vectors")]
     pub cost_z: Vec<DVector<f64>>,
     /// `(n, n)`, symmetric.
+    #[serde(with = "serialize::matrix")]
     pub final_xx: DMatrix<f64>,
     /// `(n,)`.
+    #[serde(with = "serialize::vector")]
     pub final_x: DVector<f64>,
     /// `(n,)`.
+    #[serde(with = "serialize::vector")]
     pub x0_mean: DVector<f64>,
     /// `(n, n)`, symmetric PSD.
+    #[serde(with = "serialize::matrix")]
     pub x0_cov: DMatrix<f64>,
+}
+
+impl Serialize for LocalModel {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        LocalModel::serialize(self, s)
+    }
+}
+
+impl<'de> Deserialize<'de> for LocalModel {
+    /// Reads a model and checks it ([`LocalModel::validate`]).
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let model = LocalModel::deserialize(d)?;
+        model.validate().map_err(D::Error::custom)?;
+        Ok(model)
+    }
 }
 
 impl LocalModel {
@@ -301,19 +90,19 @@ impl LocalModel {
             }
         }
         for t in 0..horizon {
-            check_matrix("F", t, &self.dyn_matrix[t], n, nm)?;
-            check_vector("f", t, &self.dyn_offset[t], n)?;
-            check_matrix("dyn_cov", t, &self.dyn_cov[t], n, n)?;
-            check_matrix("cost_zz", t, &self.cost_zz[t], nm, nm)?;
-            check_vector("cost_z", t, &self.cost_z[t], nm)?;
+            check_matrix("F", Some(t), &self.dyn_matrix[t], n, nm)?;
+            check_vector("f", Some(t), &self.dyn_offset[t], n)?;
+            check_matrix("dyn_cov", Some(t), &self.dyn_cov[t], n, n)?;
+            check_matrix("cost_zz", Some(t), &self.cost_zz[t], nm, nm)?;
+            check_vector("cost_z", Some(t), &self.cost_z[t], nm)?;
             check_symmetric("dyn_cov", Some(t), &self.dyn_cov[t])?;
             check_psd("dyn_cov", Some(t), &self.dyn_cov[t])?;
             check_symmetric("cost_zz", Some(t), &self.cost_zz[t])?;
         }
-        check_whole_matrix("final_xx", &self.final_xx, n, n)?;
-        check_whole_vector("final_x", &self.final_x, n)?;
-        check_whole_vector("x0_mean", &self.x0_mean, n)?;
-        check_whole_matrix("x0_cov", &self.x0_cov, n, n)?;
+        check_matrix("final_xx", None, &self.final_xx, n, n)?;
+        check_vector("final_x", None, &self.final_x, n)?;
+        check_vector("x0_mean", None, &self.x0_mean, n)?;
+        check_matrix("x0_cov", None, &self.x0_cov, n, n)?;
         check_symmetric("final_xx", None, &self.final_xx)?;
         check_symmetric("x0_cov", None, &self.x0_cov)?;
         check_psd("x0_cov", None, &self.x0_cov)
@@ -344,182 +133,3 @@ impl LocalModel {
     }
 }
 
-/// A borrowed batch of sampled trajectories, C-order flat slices:
-/// `states (N, T+1, n)`, `actions (N, T, m)`, `costs (N, T+1)`.
-#[derive(Debug, Clone, Copy)]
-pub struct Batch<'a> {
-    pub n_samples: usize,
-    pub horizon: usize,
-    pub state_dim: usize,
-    pub action_dim: usize,
-    pub states: &'a [f64],
-    pub actions: &'a [f64],
-    pub costs: &'a [f64],
-}
-
-impl<'a> Batch<'a> {
-    /// # Errors
-    /// `Shape` when a slice length disagrees with the sizes, `NonFinite` for NaN/Inf.
-    pub fn new(
-        n_samples: usize,
-        horizon: usize,
-        state_dim: usize,
-        action_dim: usize,
-        states: &'a [f64],
-        actions: &'a [f64],
-        costs: &'a [f64],
-    ) -> Result<Self> {
-        let sizes = [
-            ("states", states.len(), n_samples * (horizon + 1) * state_dim),
-            ("actions", actions.len(), n_samples * horizon * action_dim),
-            ("costs", costs.len(), n_samples * (horizon + 1)),
-        ];
-        for (name, got, expected) in sizes {
-            if got != expected {
-                return Err(shape_error(name, format!("{expected} values"), format!("{got}")));
-            }
-        }
-        for (name, values) in [("states", states), ("actions", actions), ("costs", costs)] {
-            check_finite(name, values)?;
-        }
-        Ok(Self { n_samples, horizon, state_dim, action_dim, states, actions, costs })
-    }
-
-    pub fn state(&self, sample: usize, t: usize) -> &'a [f64] {
-        let start = (sample * (self.horizon + 1) + t) * self.state_dim;
-        &self.states[start..start + self.state_dim]
-    }
-    pub fn action(&self, sample: usize, t: usize) -> &'a [f64] {
-        let start = (sample * self.horizon + t) * self.action_dim;
-        &self.actions[start..start + self.action_dim]
-    }
-    pub fn cost(&self, sample: usize, t: usize) -> f64 {
-        self.costs[sample * (self.horizon + 1) + t]
-    }
-    /// Mean over samples of the summed trajectory cost `sum_t c_t`.
-    pub fn mean_total_cost(&self) -> f64 {
-        self.costs.iter().sum::<f64>() / self.n_samples as f64
-    }
-}
-
-pub(crate) fn check_finite(name: &str, values: &[f64]) -> Result<()> {
-    if values.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(CoreError::NonFinite { name: name.to_string() })
-    }
-}
-
-fn check_matrix(name: &str, t: usize, mat: &DMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
-    if mat.shape() != (rows, cols) {
-        return Err(shape_error(&format!("{name}[{t}]"), format!("({rows}, {cols})"), format!("{:?}", mat.shape())));
-    }
-    check_finite(name, mat.as_slice())
-}
-
-fn check_vector(name: &str, t: usize, v: &DVector<f64>, len: usize) -> Result<()> {
-    if v.len() != len {
-        return Err(shape_error(&format!("{name}[{t}]"), format!("({len},)"), format!("({},)", v.len())));
-    }
-    check_finite(name, v.as_slice())
-}
-
-fn check_whole_matrix(name: &str, mat: &DMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
-    if mat.shape() != (rows, cols) {
-        return Err(shape_error(name, format!("({rows}, {cols})"), format!("{:?}", mat.shape())));
-    }
-    check_finite(name, mat.as_slice())
-}
-
-fn check_whole_vector(name: &str, v: &DVector<f64>, len: usize) -> Result<()> {
-    if v.len() != len {
-        return Err(shape_error(name, format!("({len},)"), format!("({},)", v.len())));
-    }
-    check_finite(name, v.as_slice())
-}
-
-pub(crate) fn check_symmetric(name: &str, step: Option<usize>, mat: &DMatrix<f64>) -> Result<()> {
-    let scale = mat.amax().max(1e-300);
-    let asym = (mat - mat.transpose()).amax();
-    if asym > SYMMETRY_TOLERANCE * scale {
-        return Err(CoreError::BadCovariance {
-            name: name.into(),
-            step,
-            message: format!("not symmetric (max |A - A'| = {asym:.3e})"),
-        });
-    }
-    Ok(())
-}
-
-fn check_psd(name: &str, step: Option<usize>, mat: &DMatrix<f64>) -> Result<()> {
-    let scale = mat.amax();
-    if scale == 0.0 {
-        return Ok(());
-    }
-    let min_eig = SymmetricEigen::new(symmetrize(mat.clone())).eigenvalues.min();
-    if min_eig < -1e-9 * scale {
-        return Err(CoreError::BadCovariance {
-            name: name.into(),
-            step,
-            message: format!("not positive semi-definite (smallest eigenvalue {min_eig:.3e})"),
-        });
-    }
-    Ok(())
-}
-
-/// `(A + A') / 2`.
-pub(crate) fn symmetrize(mut a: DMatrix<f64>) -> DMatrix<f64> {
-    let n = a.nrows();
-    for i in 0..n {
-        for j in (i + 1)..n {
-            let mean = 0.5 * (a[(i, j)] + a[(j, i)]);
-            a[(i, j)] = mean;
-            a[(j, i)] = mean;
-        }
-    }
-    a
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn covariance_checks_reject_bad_input() {
-        let gains = vec![DMatrix::zeros(2, 2)];
-        let offsets = vec![DVector::zeros(2)];
-        let nonsym = DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.0, 1.0]);
-        assert!(matches!(
-            LinearGaussian::new(gains.clone(), offsets.clone(), vec![nonsym]),
-            Err(CoreError::BadCovariance { .. })
-        ));
-        let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
-        assert!(matches!(
-            LinearGaussian::new(gains.clone(), offsets.clone(), vec![indefinite]),
-            Err(CoreError::BadCovariance { .. })
-        ));
-        let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
-        assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
-    }
-
-    #[test]
-    fn precision_factors_match_direct_construction() {
-        let q = DMatrix::from_row_slice(2, 2, &[4.0, 1.0, 1.0, 3.0]);
-        let from_q = LinearGaussian::from_precision_factors(
-            vec![DMatrix::zeros(2, 1)],
-            vec![DVector::zeros(2)],
-            vec![(q.clone(), Cholesky::new(q.clone()).unwrap())],
-        );
-        let direct = LinearGaussian::new(
-            vec![DMatrix::zeros(2, 1)],
-            vec![DVector::zeros(2)],
-            vec![q.clone().try_inverse().unwrap()],
-        )
-        .unwrap();
-        assert!((&from_q.cov[0] - &direct.cov[0]).amax() < 1e-14);
-        assert!((from_q.log_det_cov[0] - direct.log_det_cov[0]).abs() < 1e-14);
-        assert!((&from_q.precision[0] - &q).amax() < 1e-14);
-        let a = &from_q.sqrt_cov[0];
-        assert!((a * a.transpose() - &direct.cov[0]).amax() < 1e-14);
-    }
-}

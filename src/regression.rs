@@ -26,15 +26,18 @@
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen, SVD};
 
-use crate::dense;
+use crate::batch::Batch;
+use crate::dense::{self, symmetrize};
 use crate::error::{invalid, CoreError, Result};
-use crate::model::{symmetrize, Batch, LocalModel};
+use crate::model::LocalModel;
+use crate::validate::check_finite;
 
 /// Directions whose sample variance is below this fraction of the largest are dropped.
 const RELATIVE_VARIANCE_FLOOR: f64 = 1e-10;
 
 /// Which quadratic model of the measured cost to fit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum CostModel {
     /// Quadratic in `x_t`, fitted to `c_t` for `t = 1..T` (the paper's model).
     State,
@@ -195,8 +198,8 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
             format!("{} values", task.points.len()),
         ));
     }
-    crate::model::check_finite("tool_points", task.points)?;
-    crate::model::check_finite("targets", task.targets)?;
+    check_finite("tool_points", task.points)?;
+    check_finite("targets", task.targets)?;
     if !(task.v.is_finite() && task.v >= 0.0) {
         return Err(invalid("v", format!("expected a finite number >= 0, got {}", task.v)));
     }
@@ -211,8 +214,8 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
                 format!("{} and {} values", ref_states.len(), ref_points.len()),
             ));
         }
-        crate::model::check_finite("reference", ref_states)?;
-        crate::model::check_finite("reference", ref_points)?;
+        check_finite("reference", ref_states)?;
+        check_finite("reference", ref_points)?;
     }
     if samples < n + 1 {
         return Err(CoreError::TooFewSamples { what: "the 'task' position regression".into(), needed: n + 1, got: samples });
@@ -314,7 +317,7 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
             model.cost_zz.iter().flat_map(|a| a.iter()).chain(model.final_xx.iter()).chain(model.final_x.iter()).copied().collect(),
         ),
     ] {
-        crate::model::check_finite(name, &values)?;
+        check_finite(name, &values)?;
     }
     Ok(Fit { model, cost_r2, cost_rmse })
 }

@@ -1,5 +1,9 @@
 //! The learning iteration as a state machine that sees only arrays, never an environment.
 //!
+//! Its rooms: [`config`] (the fixed settings, their defaults and checks), `bounded` (the
+//! KL-bounded step with the mean commands kept inside their box), `task` (the "task" cost
+//! model's reference rollout and exploration reset) and this file (the step rules).
+//!
 //! A driver alternates:
 //! 1. sample a batch of `N` noisy rollouts of [`Learner::controller`] (noise from
 //!    [`Learner::sample_noise`] for reproducibility) and pass it to [`Learner::tell`];
@@ -20,284 +24,79 @@
 //!   `margin`; otherwise keep the controller, divide eps by 256 and sample again. No batch is
 //!   thrown away.
 
-use nalgebra::DVector;
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
+use serde::de::Error as _;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::envelope::SafetyEnvelope;
+use crate::batch::Batch;
+use crate::controller::LinearGaussian;
 use crate::error::{invalid, shape_error, CoreError, Result};
-use crate::eta::solve_eta_with;
-use crate::lqr::KlTerms;
+use crate::eta::Solution;
 use crate::kl::expected_cost;
-use crate::model::{Batch, LinearGaussian, LocalModel};
-use crate::regression::{fit, fit_task, CostModel, TaskData};
+use crate::lqr::KlTerms;
+use crate::model::LocalModel;
+use crate::regression::{fit, fit_task, CostModel, Fit, TaskData};
+use crate::validate::{check_finite, check_positive};
 
-/// Version of the serialised learner state (bump when fields change). Version 2 added the
-/// safety envelope; version 1 states (no envelope) are still read.
+mod bounded;
+pub mod config;
+mod task;
+
+use bounded::solve_within_bounds;
+pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
+pub use task::Reference;
+
+/// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
+/// changes. Version 2 added the safety envelope; version 1 states (no envelope) are still read.
 pub const STATE_VERSION: u32 = 2;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum StepRule {
-    Paper,
-    Gps,
-    LineSearch,
-}
-
-impl StepRule {
-    /// # Errors
-    /// `Invalid` for an unknown name.
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "paper" => Ok(StepRule::Paper),
-            "gps" => Ok(StepRule::Gps),
-            "line_search" => Ok(StepRule::LineSearch),
-            other => Err(invalid("step_rule", format!("expected 'paper', 'gps' or 'line_search', got '{other}'"))),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            StepRule::Paper => "paper",
-            StepRule::Gps => "gps",
-            StepRule::LineSearch => "line_search",
-        }
-    }
-}
-
-/// What the "task" cost model knows of the task: targets and the distance cost.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TaskConfig {
-    /// `(P, 3)` target points, C-order.
-    pub targets: Vec<f64>,
-    /// `l(s) = s + v log(s + alpha)`.
-    pub v: f64,
-    pub alpha: f64,
-    /// Exploration reset after each accepted line search step:
-    /// `S = cov_ini min(1, d / exploration_distance)^2 I`, `d` the noise-free distance (the
-    /// maximum-entropy covariance collapses along the task directions and the runs stall).
-    /// Zero disables the reset.
-    pub exploration_distance: f64,
-}
-
-/// A noise-free rollout of the current controller: states `(T+1, n)`, tool points `(T+1, P, 3)`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Reference {
-    pub states: Vec<f64>,
-    pub points: Vec<f64>,
-}
-
-/// How the line search scores a noise-free rollout's costs `(T+1,)`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Score {
-    /// The final cost `c_T`: the goal is the final position (measured: fewer iterations).
-    Final,
-    /// The trajectory cost `sum_t c_t`.
-    Total,
-}
-
-impl Score {
-    /// # Errors
-    /// `Invalid` for an unknown name.
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "final" => Ok(Score::Final),
-            "total" => Ok(Score::Total),
-            other => Err(invalid("score", format!("expected 'final' or 'total', got '{other}'"))),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Score::Final => "final",
-            Score::Total => "total",
-        }
-    }
-    fn of(self, costs: &[f64]) -> f64 {
-        match self {
-            Score::Final => costs[costs.len() - 1],
-            Score::Total => costs.iter().sum(),
-        }
-    }
-}
-
-/// The default line search epsilons: `eps, eps/4, eps/16, eps/64` (measured on the iiwa: the
-/// fourth candidate is rarely rolled out, the early stop sees the score rise first, and it
-/// saves an iteration in the worst seeds).
-pub const SEARCH_FACTORS: [f64; 4] = [1.0, 0.25, 0.0625, 0.015625];
-
-/// The recommended settings of a cost model (measured on the iiwa, 20 seeds, README).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Recommended {
-    pub horizon: usize,
-    pub n_samples: usize,
-    pub search_factors: Vec<f64>,
-    pub search_grow: f64,
-}
-
-/// The scalar fits need N >= 36 (their 36 parameters for n = 7) and do best at T = 3; the task
-/// model needs only N >= n + 1, so N = 9 (one spare) at T = 1, with two candidates and fast
-/// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
-pub fn recommended(cost_model: CostModel) -> Recommended {
-    match cost_model {
-        CostModel::State | CostModel::StateAction => Recommended {
-            horizon: 3,
-            n_samples: 40,
-            search_factors: SEARCH_FACTORS.to_vec(),
-            search_grow: 4.0,
-        },
-        CostModel::Task => Recommended { horizon: 1, n_samples: 9, search_factors: vec![1.0, 0.25], search_grow: 8.0 },
-    }
-}
-
-/// The fixed settings of a learner.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Config {
-    pub x0: DVector<f64>,
-    pub u0: DVector<f64>,
-    pub horizon: usize,
-    pub n_samples: usize,
-    pub cov_ini: f64,
-    pub epsilon_ini: f64,
-    pub step_rule: StepRule,
-    pub cost_model: CostModel,
-    pub ridge: f64,
-    pub psd: bool,
-    /// Line search: a candidate must beat the current noise-free score by more than this.
-    pub margin: f64,
-    /// Line search: candidate epsilons as multiples of the current epsilon.
-    pub search_factors: Vec<f64>,
-    /// Line search: an extra candidate `min(grow eps, epsilon_ini)` first while `eps < epsilon_ini`
-    /// (1 = none).
-    pub search_grow: f64,
-    /// Line search: what a noise-free rollout is scored by.
-    pub score: Score,
-    /// The task of the "task" cost model (required for it, ignored otherwise).
-    pub task: Option<TaskConfig>,
-    /// Action bounds `(low, high)`, each `(m,)`: every new controller's mean actions along the
-    /// model's mean trajectory are kept `bound_margin` inside them (a joint driven to its limit
-    /// stops answering, and the regressions then see no effect of it).
-    pub bounds: Option<(Vec<f64>, Vec<f64>)>,
-    pub bound_margin: f64,
-    /// The safety envelope carried by every controller handed out
-    /// ([`Learner::rollout_controller`], [`Learner::candidates`]); needs `m = n`.
-    pub envelope: Option<SafetyEnvelope>,
-    pub seed: u64,
-}
-
-impl Config {
-    /// # Errors
-    /// `Invalid` for out-of-range settings.
-    pub fn validate(&self) -> Result<()> {
-        crate::model::check_finite("x0", self.x0.as_slice())?;
-        crate::model::check_finite("u0", self.u0.as_slice())?;
-        if self.x0.is_empty() || self.u0.is_empty() {
-            return Err(invalid("x0", "expected at least one state and one action dimension"));
-        }
-        if self.horizon == 0 {
-            return Err(invalid("horizon", "expected T >= 1"));
-        }
-        if self.n_samples < 2 {
-            return Err(invalid("n_samples", format!("expected at least 2, got {}", self.n_samples)));
-        }
-        for (name, value) in [("cov_ini", self.cov_ini), ("epsilon", self.epsilon_ini)] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(invalid(name, format!("expected a positive finite number, got {value}")));
-            }
-        }
-        if !(self.ridge.is_finite() && self.ridge >= 0.0) {
-            return Err(invalid("ridge", format!("expected a finite number >= 0, got {}", self.ridge)));
-        }
-        if self.search_factors.is_empty() || self.search_factors.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
-            return Err(invalid("line_search_factors", "expected one or more positive finite factors"));
-        }
-        if !(self.search_grow.is_finite() && self.search_grow >= 1.0) {
-            return Err(invalid("line_search_grow", format!("expected a finite factor >= 1, got {}", self.search_grow)));
-        }
-        if self.cost_model == CostModel::Task {
-            let Some(task) = &self.task else {
-                return Err(invalid("targets", "cost_model='task' needs the target points (P, 3)"));
-            };
-            if task.targets.is_empty() || task.targets.len() % 3 != 0 {
-                return Err(invalid("targets", format!("expected (P, 3) target points, got {} numbers", task.targets.len())));
-            }
-            crate::model::check_finite("targets", &task.targets)?;
-            if !(task.v.is_finite() && task.v >= 0.0) {
-                return Err(invalid("v", format!("expected a finite number >= 0, got {}", task.v)));
-            }
-            if !(task.alpha.is_finite() && task.alpha > 0.0) {
-                return Err(invalid("alpha", format!("expected a positive finite number, got {}", task.alpha)));
-            }
-            if !(task.exploration_distance.is_finite() && task.exploration_distance >= 0.0) {
-                return Err(invalid("exploration_distance", "expected a finite number >= 0"));
-            }
-        }
-        if let Some(e) = &self.envelope {
-            let (n, m) = (self.x0.len(), self.u0.len());
-            if e.dim() != m || m != n {
-                return Err(invalid("envelope", format!("expected {m} joints with m = n (the state is the joints), got {} joints for n = {n}, m = {m}", e.dim())));
-            }
-        }
-        if let Some((low, high)) = &self.bounds {
-            let m = self.u0.len();
-            if low.len() != m || high.len() != m {
-                return Err(invalid("bounds", format!("expected (low, high) of {m} values each, got {} and {}", low.len(), high.len())));
-            }
-            crate::model::check_finite("bounds", low)?;
-            crate::model::check_finite("bounds", high)?;
-            if !(self.bound_margin.is_finite() && self.bound_margin >= 0.0) {
-                return Err(invalid("bound_margin", format!("expected a finite number >= 0, got {}", self.bound_margin)));
-            }
-            if let Some(i) = (0..m).find(|&i| low[i] + self.bound_margin > high[i] - self.bound_margin) {
-                return Err(invalid("bounds", format!("low[{i}] + bound_margin exceeds high[{i}] - bound_margin")));
-            }
-        }
-        if !(self.margin.is_finite() && self.margin >= 0.0) {
-            return Err(invalid("margin", format!("expected a finite number >= 0, got {}", self.margin)));
-        }
-        Ok(())
-    }
-}
-
 /// One candidate of the line search.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Candidate {
-    pub controller: LinearGaussian,
-    pub epsilon: f64,
-    pub eta: f64,
-    pub kl: f64,
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Candidate {
+    controller: LinearGaussian,
+    epsilon: f64,
+    eta: f64,
+    kl: f64,
 }
 
 /// The last accepted batch (paper rule), from which a rejected step is recomputed.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Accepted {
-    pub model: LocalModel,
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Accepted {
+    model: LocalModel,
     /// The controller that sampled the batch (the KL reference of the step).
-    pub sampler: LinearGaussian,
-    pub batch_cost: f64,
+    sampler: LinearGaussian,
+    batch_cost: f64,
     /// KL of the step taken from this batch.
-    pub step_kl: f64,
+    step_kl: f64,
 }
 
 /// What the GPS rule remembers of the previous step.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GpsMemory {
-    pub model: LocalModel,
-    pub sampler: LinearGaussian,
-    pub proposed: LinearGaussian,
-    pub batch_cost: f64,
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GpsMemory {
+    model: LocalModel,
+    sampler: LinearGaussian,
+    proposed: LinearGaussian,
+    batch_cost: f64,
 }
 
 /// Line search candidates awaiting their noise-free evaluation.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Pending {
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Pending {
     /// Whether the first controller to evaluate is the current one (its cost is not known yet).
-    pub with_baseline: bool,
-    pub candidates: Vec<Candidate>,
-    pub batch_cost: f64,
-    pub batch_size: usize,
-    pub cost_r2: Vec<f64>,
+    with_baseline: bool,
+    candidates: Vec<Candidate>,
+    batch_cost: f64,
+    batch_size: usize,
+    cost_r2: Vec<f64>,
 }
 
 /// The record of one iteration (or, with the line search before `evaluate`, of its first half).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Update {
     pub iteration: usize,
     pub step_rule: StepRule,
@@ -326,23 +125,27 @@ pub struct Update {
 }
 
 /// The iteration state: controller, epsilon, eta and what the step rule needs to remember.
-#[derive(Debug, Clone, PartialEq)]
+///
+/// Serialised whole (serde; [`Learner::to_json`]), versioned, and checked when read back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// remote = "Self": the derives become inherent functions; the trait impls add the version and the checks.
+#[serde(remote = "Self", deny_unknown_fields)]
 pub struct Learner {
-    pub config: Config,
-    pub controller: LinearGaussian,
-    pub epsilon: f64,
+    config: Config,
+    controller: LinearGaussian,
+    epsilon: f64,
     /// Eta of the last step taken (`None` before the first).
-    pub eta: Option<f64>,
-    pub iteration: usize,
+    eta: Option<f64>,
+    iteration: usize,
     /// How many noise draws were made: draw `i` uses a generator seeded from `(seed, i)`.
-    pub draws: u64,
-    pub accepted: Option<Accepted>,
-    pub gps: Option<GpsMemory>,
-    pub pending: Option<Pending>,
+    draws: u64,
+    accepted: Option<Accepted>,
+    gps: Option<GpsMemory>,
+    pending: Option<Pending>,
     /// Noise-free score of the current controller (line search), once measured.
-    pub baseline_cost: Option<f64>,
+    baseline_cost: Option<f64>,
     /// Noise-free rollout of the current controller ("task" model with the line search).
-    pub reference: Option<Reference>,
+    reference: Option<Reference>,
 }
 
 impl Learner {
@@ -431,7 +234,7 @@ impl Learner {
         }
     }
 
-    fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<crate::regression::Fit> {
+    fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
         match (&self.config.task, tool_points) {
             (Some(task), Some(points)) if self.config.cost_model == CostModel::Task => {
                 let data = TaskData {
@@ -453,7 +256,7 @@ impl Learner {
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
             let epsilon = 0.5 * self.epsilon.min(acc.step_kl);
-            let sol = self.solve_within_bounds(&acc.model, &acc.sampler, &KlTerms::of(&acc.sampler), epsilon)?;
+            let sol = solve_within_bounds(&self.config, &acc.model, &acc.sampler, &KlTerms::of(&acc.sampler), epsilon)?;
             let message = format!(
                 "rejected: batch cost {batch_cost:.6e} > accepted {:.6e}; epsilon {epsilon_before:.3e} -> {epsilon:.3e}",
                 acc.batch_cost
@@ -463,7 +266,7 @@ impl Learner {
             return Ok(self.finish_step(sol, false, epsilon, batch_cost, batch.n_samples, Vec::new(), message));
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = self.solve_within_bounds(&fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
+        let sol = solve_within_bounds(&self.config, &fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
         self.accepted = Some(Accepted {
             model: fitted.model,
             sampler: self.controller.clone(),
@@ -488,7 +291,7 @@ impl Learner {
             self.epsilon = epsilon;
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = self.solve_within_bounds(&fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
+        let sol = solve_within_bounds(&self.config, &fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
         self.gps = Some(GpsMemory {
             model: fitted.model,
             sampler: self.controller.clone(),
@@ -511,7 +314,7 @@ impl Learner {
         let mut first_error = None;
         let kl_terms = KlTerms::of(&self.controller); // one old controller for every candidate
         for epsilon in epsilons {
-            match self.solve_within_bounds(&fitted.model, &self.controller, &kl_terms, epsilon) {
+            match solve_within_bounds(&self.config, &fitted.model, &self.controller, &kl_terms, epsilon) {
                 // Where the bound is inactive several epsilons give the same controller.
                 Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
                 Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
@@ -605,11 +408,14 @@ impl Learner {
             Some((i, _)) => Some(i + pending.with_baseline as usize),
             None => pending.with_baseline.then_some(0),
         };
-        if let (Some(row), Some((states, points))) = (kept_row, rollouts) {
-            self.keep_reference(row, states, points);
+        if let (Some(task), Some(row), Some((states, points))) = (self.config.task_model(), kept_row, rollouts) {
+            let reference = Reference::row(&self.config, task, row, states, points);
             if accepted {
-                self.reset_exploration()?;
+                if let Some(reset) = task::reset_exploration(&self.config, task, &reference, &self.controller)? {
+                    self.controller = reset;
+                }
             }
+            self.reference = Some(reference);
         }
         self.baseline_cost = Some(kept_cost);
         self.iteration += 1;
@@ -644,7 +450,7 @@ impl Learner {
         if costs.len() != count * width || count > total {
             return Err(shape_error("costs", format!("(C, T+1) with C <= {total}, T+1 = {width}"), format!("{} values for C = {count}", costs.len())));
         }
-        crate::model::check_finite("costs", costs)?;
+        check_finite("costs", costs)?;
         if count == total {
             return Ok(true);
         }
@@ -669,8 +475,8 @@ impl Learner {
             let expected = format!("(C, T+1) with {needed} <= C <= {total}, T+1 = {width}");
             return Err(shape_error("costs", expected, format!("{} values for C = {count}", costs.len())));
         }
-        crate::model::check_finite("costs", costs)?;
-        if let Some(task) = self.config.task.as_ref().filter(|_| self.config.cost_model == CostModel::Task) {
+        check_finite("costs", costs)?;
+        if let Some(task) = self.config.task_model() {
             let Some((states, points)) = rollouts else {
                 return Err(invalid("states", "cost_model='task' needs the evaluated rollouts' states and tool points"));
             };
@@ -682,171 +488,16 @@ impl Learner {
                 let p = task.targets.len() / 3;
                 return Err(shape_error("tool_points", format!("(C, T+1, P, 3) = ({count}, {width}, {p}, 3)"), format!("{} values", points.len())));
             }
-            crate::model::check_finite("states", states)?;
-            crate::model::check_finite("tool_points", points)?;
+            check_finite("states", states)?;
+            check_finite("tool_points", points)?;
         }
-        Ok(())
-    }
-
-    /// The KL-bounded step with the mean commands kept inside the allowed box of each step:
-    /// `bound_margin` inside `bounds`, and inside the envelope at the model's mean state (its
-    /// `max_step` and `max_distance` too). An active set of stiff quadratic penalties pins the
-    /// joints that the free step drives out of their box (so the other joints re-optimise with
-    /// them held), re-solved up to three times; a last small excess is removed by shifting
-    /// `k_t`, and the KL is that of the result.
-    fn solve_within_bounds(&self, model: &LocalModel, prev: &LinearGaussian, kl_terms: &[KlTerms], epsilon: f64) -> Result<crate::eta::Solution> {
-        let sol = solve_eta_with(model, prev, kl_terms, epsilon)?;
-        if self.config.bounds.is_none() && self.config.envelope.is_none() {
-            return Ok(sol);
-        }
-        let n = self.state_dim();
-        // Stiff relative to the model's own curvature, so a pinned joint barely moves.
-        let scale = model.cost_zz.iter().map(|c| c.amax()).fold(model.final_xx.amax(), f64::max).max(1e-12);
-        let stiffness = 1e4 * scale;
-        let mut penalised = model.clone();
-        let free = sol.clone();
-        let mut sol = sol;
-        let mut pinned = false;
-        for _ in 0..3 {
-            let violations = self.violations(&penalised, &sol.controller);
-            if violations.is_empty() {
-                break;
-            }
-            for (t, i, bound) in violations {
-                penalised.cost_zz[t][(n + i, n + i)] += stiffness;
-                penalised.cost_z[t][n + i] -= stiffness * bound;
-            }
-            sol = solve_eta_with(&penalised, prev, kl_terms, epsilon)?;
-            pinned = true;
-        }
-        let mut controller = sol.controller;
-        if pinned {
-            // The penalties are a device for the mean; exploring with their curvature would
-            // collapse the covariance along the pinned joints (and the runs stall), so the
-            // exploration stays that of the free step.
-            controller.cov = free.controller.cov;
-            controller.sqrt_cov = free.controller.sqrt_cov;
-            controller.precision = free.controller.precision;
-            controller.log_det_cov = free.controller.log_det_cov;
-        }
-        let shifted = self.shift_inside(model, &mut controller);
-        // The KL depends on the dynamics and the controllers only, not on the penalties.
-        let kl = if shifted || pinned { crate::kl::kl_divergence(&controller, prev, model)? } else { sol.kl };
-        Ok(crate::eta::Solution { controller, eta: sol.eta, kl })
-    }
-
-    /// The allowed box `(low_i, high_i)` of a mean command from the state `x`: `bounds` less the
-    /// margin, intersected with the envelope's box at `x` (less the margin where it has room).
-    /// Where the two do not meet, the envelope's box wins: it is the safety constraint.
-    fn command_box(&self, x: &[f64]) -> Vec<(f64, f64)> {
-        let m = self.action_dim();
-        let margin = self.config.bound_margin;
-        let mut boxes: Vec<(f64, f64)> = match &self.config.bounds {
-            Some((low, high)) => (0..m).map(|i| (low[i] + margin, high[i] - margin)).collect(),
-            None => vec![(f64::NEG_INFINITY, f64::INFINITY); m],
-        };
-        let allowed = self.config.envelope.as_ref().and_then(|e| e.allowed(x).ok());
-        if let Some(allowed) = allowed {
-            for (i, (lo, hi)) in allowed.into_iter().enumerate() {
-                if lo > hi {
-                    continue; // no safe command from x at all: act() will refuse it
-                }
-                let (lo_in, hi_in) = if hi - lo > 2.0 * margin { (lo + margin, hi - margin) } else { (lo, hi) };
-                let (b_lo, b_hi) = (boxes[i].0.max(lo_in), boxes[i].1.min(hi_in));
-                boxes[i] = if b_lo <= b_hi { (b_lo, b_hi) } else { (lo_in, hi_in) };
-            }
-        }
-        boxes
-    }
-
-    /// `(t, i, bound)` for every mean command along the model's mean trajectory outside its box.
-    fn violations(&self, model: &LocalModel, controller: &LinearGaussian) -> Vec<(usize, usize, f64)> {
-        let mut found = Vec::new();
-        self.walk_mean(model, controller, |t, x, u| {
-            for (i, (ui, (lo, hi))) in u.iter().zip(self.command_box(x)).enumerate() {
-                if *ui < lo {
-                    found.push((t, i, lo));
-                } else if *ui > hi {
-                    found.push((t, i, hi));
-                }
-            }
-        });
-        found
-    }
-
-    /// Shifts `k_t` so that the mean commands lie in their boxes; whether anything moved.
-    fn shift_inside(&self, model: &LocalModel, controller: &mut LinearGaussian) -> bool {
-        let mut mean = model.x0_mean.clone();
-        let mut shifted = false;
-        for t in 0..controller.horizon() {
-            let mut u = vec![0.0; self.action_dim()];
-            controller.act_into(t, mean.as_slice(), None, &mut u);
-            for (i, (ui, (lo, hi))) in u.iter_mut().zip(self.command_box(mean.as_slice())).enumerate() {
-                let clamped = ui.max(lo).min(hi); // (no clamp: it panics on an inverted box)
-                if clamped != *ui {
-                    controller.offsets[t][i] += clamped - *ui;
-                    *ui = clamped;
-                    shifted = true;
-                }
-            }
-            mean = next_mean(model, t, &mean, u);
-        }
-        shifted
-    }
-
-    /// Calls `visit(t, x_t, u_t)` with the mean states and commands along the model's mean
-    /// trajectory.
-    fn walk_mean(&self, model: &LocalModel, controller: &LinearGaussian, mut visit: impl FnMut(usize, &[f64], &[f64])) {
-        let mut mean = model.x0_mean.clone();
-        for t in 0..controller.horizon() {
-            let mut u = vec![0.0; self.action_dim()];
-            controller.act_into(t, mean.as_slice(), None, &mut u);
-            visit(t, mean.as_slice(), &u);
-            mean = next_mean(model, t, &mean, u);
-        }
-    }
-
-    /// Keeps row `row` of the evaluated rollouts as the noise-free reference ("task" model).
-    fn keep_reference(&mut self, row: usize, states: &[f64], points: &[f64]) {
-        let Some(task) = self.config.task.as_ref().filter(|_| self.config.cost_model == CostModel::Task) else { return };
-        let width = self.config.horizon + 1;
-        let (sn, pn) = (width * self.state_dim(), width * task.targets.len());
-        self.reference = Some(Reference {
-            states: states[row * sn..(row + 1) * sn].to_vec(),
-            points: points[row * pn..(row + 1) * pn].to_vec(),
-        });
-    }
-
-    /// `S = cov_ini min(1, d / d_ref)^2 I` from the reference's final distance ("task" model).
-    fn reset_exploration(&mut self) -> Result<()> {
-        let (Some(task), Some(reference)) = (&self.config.task, &self.reference) else { return Ok(()) };
-        if self.config.cost_model != CostModel::Task || task.exploration_distance == 0.0 {
-            return Ok(());
-        }
-        let width = task.targets.len();
-        let last = &reference.points[reference.points.len() - width..];
-        let n_points = width / 3;
-        let distance = (0..n_points)
-            .map(|p| (0..3).map(|k| (last[3 * p + k] - task.targets[3 * p + k]).powi(2)).sum::<f64>().sqrt())
-            .sum::<f64>()
-            / n_points as f64;
-        let ratio = (distance / task.exploration_distance).min(1.0);
-        // Never exactly zero: the covariance must stay positive definite.
-        let variance = (self.config.cov_ini * ratio * ratio).max(1e-12 * self.config.cov_ini);
-        let m = self.action_dim();
-        let controller = &self.controller;
-        self.controller = LinearGaussian::new(
-            controller.gains.clone(),
-            controller.offsets.clone(),
-            vec![nalgebra::DMatrix::identity(m, m) * variance; controller.horizon()],
-        )?;
         Ok(())
     }
 
     #[allow(clippy::too_many_arguments)]
     fn finish_step(
         &mut self,
-        sol: crate::eta::Solution,
+        sol: Solution,
         accepted: bool,
         epsilon: f64,
         batch_cost: f64,
@@ -877,11 +528,170 @@ impl Learner {
     }
 }
 
-/// `F_t [x; u] + f_t`: the model's mean next state.
-fn next_mean(model: &LocalModel, t: usize, x: &DVector<f64>, u: Vec<f64>) -> DVector<f64> {
-    let f = &model.dyn_matrix[t];
-    let n = x.len();
-    f.columns(0, n) * x + f.columns(n, u.len()) * DVector::from_vec(u) + &model.dyn_offset[t]
+/// Accessors, and the state as JSON.
+impl Learner {
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+    /// The current controller, without the envelope (see [`Learner::rollout_controller`]).
+    pub fn controller(&self) -> &LinearGaussian {
+        &self.controller
+    }
+    /// The current KL bound.
+    pub fn epsilon(&self) -> f64 {
+        self.epsilon
+    }
+    /// Eta of the last step taken (`None` before the first).
+    pub fn eta(&self) -> Option<f64> {
+        self.eta
+    }
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+    /// Noise-free score of the current controller (line search), once measured.
+    pub fn baseline_cost(&self) -> Option<f64> {
+        self.baseline_cost
+    }
+    /// Noise-free rollout of the current controller ("task" model with the line search).
+    pub fn reference(&self) -> Option<&Reference> {
+        self.reference.as_ref()
+    }
+    /// Whether line search candidates await [`Learner::evaluate`].
+    pub fn awaits_evaluation(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// Replaces the action bounds (`None`: no bounds of their own).
+    ///
+    /// # Errors
+    /// `Invalid` for bounds of the wrong size, non-finite or inverted with the margin.
+    pub fn set_bounds(&mut self, bounds: Option<(Vec<f64>, Vec<f64>)>) -> Result<()> {
+        let mut config = self.config.clone();
+        config.bounds = bounds;
+        config.validate()?;
+        self.config = config;
+        Ok(())
+    }
+
+    /// The whole state as a JSON document (`{"version": 2, "config": ..., ...}`), exact: read
+    /// back by [`Learner::from_json`] it continues bit for bit.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a learner's state is plain numbers and strings")
+    }
+
+    /// A learner from [`Learner::to_json`]'s document.
+    ///
+    /// # Errors
+    /// `Invalid` (argument `state`) for a document that is not a learner state of this
+    /// version, or whose fields are out of range or disagree with each other.
+    pub fn from_json(json: &str) -> Result<Self> {
+        serde_json::from_str(json).map_err(|e| invalid("state", e.to_string()))
+    }
+
+    /// The checks of a state read back: the configuration, the controllers' sizes, and every
+    /// number in its range.
+    fn validate_state(&self) -> Result<()> {
+        self.config.validate()?;
+        let config = &self.config;
+        let shape = (config.horizon, config.u0.len(), config.x0.len());
+        let check_controller = |name: &str, c: &LinearGaussian| {
+            let got = (c.horizon(), c.action_dim(), c.state_dim());
+            if got != shape {
+                return Err(shape_error(name, format!("(T, m, n) = {shape:?} like the configuration"), format!("{got:?}")));
+            }
+            Ok(())
+        };
+        let check_model = |name: &str, model: &LocalModel| {
+            let got = (model.horizon(), model.action_dim(), model.state_dim());
+            if got != shape {
+                return Err(shape_error(name, format!("(T, m, n) = {shape:?} like the configuration"), format!("{got:?}")));
+            }
+            Ok(())
+        };
+        check_controller("controller", &self.controller)?;
+        if self.controller.envelope.is_some() {
+            return Err(invalid("controller", "the stored controller carries no envelope (the configuration does)"));
+        }
+        check_positive("epsilon", self.epsilon)?;
+        if let Some(eta) = self.eta {
+            check_positive("eta", eta)?;
+        }
+        if let Some(cost) = self.baseline_cost {
+            check_finite("baseline_cost", &[cost])?;
+        }
+        if let Some(a) = &self.accepted {
+            check_model("accepted.model", &a.model)?;
+            check_controller("accepted.sampler", &a.sampler)?;
+            check_finite("accepted", &[a.batch_cost, a.step_kl])?;
+        }
+        if let Some(g) = &self.gps {
+            check_model("gps.model", &g.model)?;
+            check_controller("gps.sampler", &g.sampler)?;
+            check_controller("gps.proposed", &g.proposed)?;
+            check_finite("gps.batch_cost", &[g.batch_cost])?;
+        }
+        if let Some(p) = &self.pending {
+            if p.candidates.is_empty() {
+                return Err(invalid("pending", "expected at least one candidate"));
+            }
+            for c in &p.candidates {
+                check_controller("pending.candidates", &c.controller)?;
+                check_positive("pending.candidates.epsilon", c.epsilon)?;
+                check_positive("pending.candidates.eta", c.eta)?;
+                check_finite("pending.candidates.kl", &[c.kl])?;
+            }
+            check_finite("pending.batch_cost", &[p.batch_cost])?;
+            check_finite("pending.cost_r2", &p.cost_r2)?;
+            if !p.with_baseline && self.baseline_cost.is_none() {
+                return Err(invalid("pending", "candidates without a baseline need a known baseline_cost"));
+            }
+        }
+        match (&self.reference, config.task_model()) {
+            (Some(r), Some(task)) => r.validate(config, task),
+            (Some(_), None) => Err(invalid("reference", "only the 'task' cost model keeps a reference rollout")),
+            (None, _) => Ok(()),
+        }
+    }
+}
+
+/// The serialised form: the version, then the fields.
+#[derive(Serialize)]
+struct Versioned<'a> {
+    version: u32,
+    #[serde(flatten)]
+    learner: Fields<'a>,
+}
+
+/// The derived (remote) serialisation of the fields, as a `Serialize` value for `flatten`.
+struct Fields<'a>(&'a Learner);
+
+impl Serialize for Fields<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        Learner::serialize(self.0, s)
+    }
+}
+
+impl Serialize for Learner {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        Versioned { version: STATE_VERSION, learner: Fields(self) }.serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Learner {
+    /// Reads a state of version [`STATE_VERSION`] and checks it.
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let mut document = serde_json::Map::deserialize(d)?;
+        let version = document.remove("version").and_then(|v| v.as_u64());
+        if !version.is_some_and(|v| (1..=u64::from(STATE_VERSION)).contains(&v)) {
+            let found = version.map_or("none".to_string(), |v| v.to_string());
+            return Err(D::Error::custom(format!(
+                "version {found} is not supported (this ilqg_rs reads versions 1 to {STATE_VERSION})"
+            )));
+        }
+        let learner = Learner::deserialize(serde_json::Value::Object(document)).map_err(D::Error::custom)?;
+        learner.validate_state().map_err(D::Error::custom)?;
+        Ok(learner)
+    }
 }
 
 /// SplitMix64 of `(seed, index)`: independent streams for each noise draw.
@@ -893,34 +703,36 @@ fn mix(seed: u64, index: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// `K x + k + A eps` for every sample of a batch starting at `x`, `(N, m)`; used by tests.
-#[cfg(test)]
-fn rollout_kinematic(learner: &mut Learner, target: &DVector<f64>, count: usize, noise: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-    let (horizon, n) = (learner.config.horizon, learner.state_dim());
-    let eps = if noise { learner.sample_noise(count) } else { vec![0.0; count * horizon * n] };
-    let ctrl = &learner.controller;
-    let mut states = Vec::new();
-    let mut actions = Vec::new();
-    let mut costs = Vec::new();
-    for s in 0..count {
-        let mut x = learner.config.x0.clone();
-        states.extend(x.iter());
-        costs.push((&x - target).norm_squared());
-        for t in 0..horizon {
-            let mut u = vec![0.0; n];
-            ctrl.act_into(t, x.as_slice(), Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]), &mut u);
-            actions.extend(&u);
-            x = DVector::from_vec(u); // x_{t+1} = u_t
-            states.extend(x.iter());
-            costs.push((&x - target).norm_squared());
-        }
-    }
-    (states, actions, costs)
-}
-
 #[cfg(test)]
 mod tests {
+    use nalgebra::DVector;
+
     use super::*;
+    use crate::envelope::{EnvelopeMode, SafetyEnvelope};
+
+    /// `K x + k + A eps` for every sample of a batch starting at `x`, `(N, m)`; used by tests.
+    fn rollout_kinematic(learner: &mut Learner, target: &DVector<f64>, count: usize, noise: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let (horizon, n) = (learner.config.horizon, learner.state_dim());
+        let eps = if noise { learner.sample_noise(count) } else { vec![0.0; count * horizon * n] };
+        let ctrl = &learner.controller;
+        let mut states = Vec::new();
+        let mut actions = Vec::new();
+        let mut costs = Vec::new();
+        for s in 0..count {
+            let mut x = learner.config.x0.clone();
+            states.extend(x.iter());
+            costs.push((&x - target).norm_squared());
+            for t in 0..horizon {
+                let mut u = vec![0.0; n];
+                ctrl.act_into(t, x.as_slice(), Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]), &mut u);
+                actions.extend(&u);
+                x = DVector::from_vec(u); // x_{t+1} = u_t
+                states.extend(x.iter());
+                costs.push((&x - target).norm_squared());
+            }
+        }
+        (states, actions, costs)
+    }
 
     fn config(step_rule: StepRule) -> Config {
         Config {
@@ -996,7 +808,7 @@ mod tests {
 
     #[test]
     fn handed_out_controllers_carry_the_envelope() {
-        let envelope = SafetyEnvelope::new(vec![-1.0; 2], vec![1.0; 2], Some(vec![0.5; 2]), None, None, crate::EnvelopeMode::Clip).unwrap();
+        let envelope = SafetyEnvelope::new(vec![-1.0; 2], vec![1.0; 2], Some(vec![0.5; 2]), None, None, EnvelopeMode::Clip).unwrap();
         let mut cfg = config(StepRule::LineSearch);
         cfg.envelope = Some(envelope.clone());
         let mut learner = Learner::new(cfg).unwrap();
@@ -1008,7 +820,7 @@ mod tests {
         assert!(!learner.candidates().is_empty());
         assert!(learner.candidates().iter().all(|c| c.envelope.as_ref() == Some(&envelope)));
         let mut wrong = config(StepRule::LineSearch);
-        wrong.envelope = Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, crate::EnvelopeMode::Clip).unwrap());
+        wrong.envelope = Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, EnvelopeMode::Clip).unwrap());
         assert!(matches!(Learner::new(wrong), Err(CoreError::Invalid { .. })));
     }
 }

@@ -1,0 +1,65 @@
+//! A borrowed batch of sampled trajectories, as the regressions and the learner read it.
+//!
+//! Notation: state `x` (n), action `u` (m), horizon `T`, samples `N`.
+
+use crate::error::{shape_error, Result};
+use crate::validate::check_finite;
+
+/// A borrowed batch of sampled trajectories, C-order flat slices:
+/// `states (N, T+1, n)`, `actions (N, T, m)`, `costs (N, T+1)`.
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<'a> {
+    pub n_samples: usize,
+    pub horizon: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub states: &'a [f64],
+    pub actions: &'a [f64],
+    pub costs: &'a [f64],
+}
+
+impl<'a> Batch<'a> {
+    /// # Errors
+    /// `Shape` when a slice length disagrees with the sizes, `NonFinite` for NaN/Inf.
+    pub fn new(
+        n_samples: usize,
+        horizon: usize,
+        state_dim: usize,
+        action_dim: usize,
+        states: &'a [f64],
+        actions: &'a [f64],
+        costs: &'a [f64],
+    ) -> Result<Self> {
+        let sizes = [
+            ("states", states.len(), n_samples * (horizon + 1) * state_dim),
+            ("actions", actions.len(), n_samples * horizon * action_dim),
+            ("costs", costs.len(), n_samples * (horizon + 1)),
+        ];
+        for (name, got, expected) in sizes {
+            if got != expected {
+                return Err(shape_error(name, format!("{expected} values"), format!("{got}")));
+            }
+        }
+        for (name, values) in [("states", states), ("actions", actions), ("costs", costs)] {
+            check_finite(name, values)?;
+        }
+        Ok(Self { n_samples, horizon, state_dim, action_dim, states, actions, costs })
+    }
+
+    pub fn state(&self, sample: usize, t: usize) -> &'a [f64] {
+        let start = (sample * (self.horizon + 1) + t) * self.state_dim;
+        &self.states[start..start + self.state_dim]
+    }
+    pub fn action(&self, sample: usize, t: usize) -> &'a [f64] {
+        let start = (sample * self.horizon + t) * self.action_dim;
+        &self.actions[start..start + self.action_dim]
+    }
+    pub fn cost(&self, sample: usize, t: usize) -> f64 {
+        self.costs[sample * (self.horizon + 1) + t]
+    }
+    /// Mean over samples of the summed trajectory cost `sum_t c_t`.
+    pub fn mean_total_cost(&self) -> f64 {
+        self.costs.iter().sum::<f64>() / self.n_samples as f64
+    }
+}
+

@@ -1,0 +1,145 @@
+//! The KL-bounded step with the mean commands kept inside their allowed box at each step.
+//!
+//! The box of a mean command from the state `x` is `bound_margin` inside the configured
+//! `bounds`, intersected with the safety envelope's box at `x` (its `max_step` and
+//! `max_distance` too). A joint driven to its limit stops answering, and the regressions then
+//! see no effect of it: in physics mode 2 of 20 task-model runs used to stall at 184 mm.
+
+use nalgebra::DVector;
+
+use super::config::Config;
+use crate::controller::LinearGaussian;
+use crate::error::Result;
+use crate::eta::{solve_eta_with, Solution};
+use crate::kl::kl_divergence;
+use crate::lqr::KlTerms;
+use crate::model::LocalModel;
+
+/// An active set of stiff quadratic penalties pins the joints that the free step drives out of
+/// their box (so the other joints re-optimise with them held), re-solved up to three times; a
+/// last small excess is removed by shifting `k_t`, and the KL is that of the result.
+///
+/// # Errors
+/// From the eta search.
+pub(super) fn solve_within_bounds(
+    config: &Config,
+    model: &LocalModel,
+    prev: &LinearGaussian,
+    kl_terms: &[KlTerms],
+    epsilon: f64,
+) -> Result<Solution> {
+    let free = solve_eta_with(model, prev, kl_terms, epsilon)?;
+    if config.bounds.is_none() && config.envelope.is_none() {
+        return Ok(free);
+    }
+    let n = model.state_dim();
+    // Stiff relative to the model's own curvature, so a pinned joint barely moves.
+    let scale = model.cost_zz.iter().map(|c| c.amax()).fold(model.final_xx.amax(), f64::max).max(1e-12);
+    let stiffness = 1e4 * scale;
+    let mut penalised = model.clone();
+    let mut sol = free.clone();
+    let mut pinned = false;
+    for _ in 0..3 {
+        let violations = violations(config, &penalised, &sol.controller);
+        if violations.is_empty() {
+            break;
+        }
+        for (t, i, bound) in violations {
+            penalised.cost_zz[t][(n + i, n + i)] += stiffness;
+            penalised.cost_z[t][n + i] -= stiffness * bound;
+        }
+        sol = solve_eta_with(&penalised, prev, kl_terms, epsilon)?;
+        pinned = true;
+    }
+    let mut controller = sol.controller;
+    if pinned {
+        // The penalties are a device for the mean; exploring with their curvature would
+        // collapse the covariance along the pinned joints (and the runs stall), so the
+        // exploration stays that of the free step.
+        controller.cov = free.controller.cov;
+        controller.sqrt_cov = free.controller.sqrt_cov;
+        controller.precision = free.controller.precision;
+        controller.log_det_cov = free.controller.log_det_cov;
+    }
+    let shifted = shift_inside(config, model, &mut controller);
+    // The KL depends on the dynamics and the controllers only, not on the penalties.
+    let kl = if shifted || pinned { kl_divergence(&controller, prev, model)? } else { sol.kl };
+    Ok(Solution { controller, eta: sol.eta, kl })
+}
+
+/// The allowed box `(low_i, high_i)` of a mean command from the state `x`: `bounds` less the
+/// margin, intersected with the envelope's box at `x` (less the margin where it has room).
+/// Where the two do not meet, the envelope's box wins: it is the safety constraint.
+fn command_box(config: &Config, x: &[f64]) -> Vec<(f64, f64)> {
+    let m = config.u0.len();
+    let margin = config.bound_margin;
+    let mut boxes: Vec<(f64, f64)> = match &config.bounds {
+        Some((low, high)) => (0..m).map(|i| (low[i] + margin, high[i] - margin)).collect(),
+        None => vec![(f64::NEG_INFINITY, f64::INFINITY); m],
+    };
+    let allowed = config.envelope.as_ref().and_then(|e| e.allowed(x).ok());
+    if let Some(allowed) = allowed {
+        for (i, (lo, hi)) in allowed.into_iter().enumerate() {
+            if lo > hi {
+                continue; // no safe command from x at all: act() will refuse it
+            }
+            let (lo_in, hi_in) = if hi - lo > 2.0 * margin { (lo + margin, hi - margin) } else { (lo, hi) };
+            let (b_lo, b_hi) = (boxes[i].0.max(lo_in), boxes[i].1.min(hi_in));
+            boxes[i] = if b_lo <= b_hi { (b_lo, b_hi) } else { (lo_in, hi_in) };
+        }
+    }
+    boxes
+}
+
+/// `(t, i, bound)` for every mean command along the model's mean trajectory outside its box.
+fn violations(config: &Config, model: &LocalModel, controller: &LinearGaussian) -> Vec<(usize, usize, f64)> {
+    let mut found = Vec::new();
+    follow_mean(model, controller, |t, x, u| {
+        for (i, (ui, (lo, hi))) in u.iter().zip(command_box(config, x)).enumerate() {
+            if *ui < lo {
+                found.push((t, i, lo));
+            } else if *ui > hi {
+                found.push((t, i, hi));
+            }
+        }
+    });
+    found
+}
+
+/// Shifts `k_t` so that the mean commands lie in their boxes; whether anything moved.
+fn shift_inside(config: &Config, model: &LocalModel, controller: &mut LinearGaussian) -> bool {
+    let moves = follow_mean(model, controller, |_, x, u| {
+        for (ui, (lo, hi)) in u.iter_mut().zip(command_box(config, x)) {
+            *ui = ui.max(lo).min(hi); // (no clamp: it panics on an inverted box)
+        }
+    });
+    for &(t, i, delta) in &moves {
+        controller.offsets[t][i] += delta;
+    }
+    !moves.is_empty()
+}
+
+/// Follows the model's mean trajectory under `controller`: at each step the mean command `u_t`
+/// from the mean state `x_t` goes to `adjust(t, x_t, u_t)`, which may move it, and the
+/// trajectory continues from the moved command. Returns the moves `(t, i, delta)`.
+fn follow_mean(
+    model: &LocalModel,
+    controller: &LinearGaussian,
+    mut adjust: impl FnMut(usize, &[f64], &mut [f64]),
+) -> Vec<(usize, usize, f64)> {
+    let m = controller.action_dim();
+    let n = model.state_dim();
+    let mut mean = model.x0_mean.clone();
+    let mut u = vec![0.0; m];
+    let mut moves = Vec::new();
+    for t in 0..controller.horizon() {
+        controller.act_into(t, mean.as_slice(), None, &mut u);
+        let before = u.clone();
+        adjust(t, mean.as_slice(), &mut u);
+        moves.extend((0..m).filter(|&i| u[i] != before[i]).map(|i| (t, i, u[i] - before[i])));
+        // F_t [x; u] + f_t: the model's mean next state.
+        let f = &model.dyn_matrix[t];
+        mean = f.columns(0, n) * &mean + f.columns(n, m) * DVector::from_column_slice(&u) + &model.dyn_offset[t];
+    }
+    moves
+}

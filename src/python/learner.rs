@@ -1,0 +1,479 @@
+//! `Learner` (the iteration state machine) and `Update` (the record of one iteration).
+//!
+//! The binding passes on what the user gave; the defaults are the core's ([`Config::new`]).
+
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+
+use super::controller::PyLinearGaussian;
+use super::convert::{
+    as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, shaped_array, vector_arg, vector_array,
+    OwnedBatch,
+};
+use super::envelope::PySafetyEnvelope;
+use super::errors::detach;
+use crate::learner::{random_seed, Config, Learner, Score, StepRule, TaskConfig, Update};
+use crate::regression::CostModel;
+
+/// The record of one learning iteration.
+#[pyclass(name = "Update", module = "ilqg_rs._core", frozen)]
+pub struct PyUpdate {
+    inner: Update,
+}
+
+impl From<Update> for PyUpdate {
+    fn from(inner: Update) -> Self {
+        Self { inner }
+    }
+}
+
+#[pymethods]
+impl PyUpdate {
+    /// Iteration number (1 for the first update).
+    #[getter]
+    fn iteration(&self) -> usize {
+        self.inner.iteration
+    }
+    #[getter]
+    fn step_rule(&self) -> &'static str {
+        self.inner.step_rule.name()
+    }
+    /// True/False once decided; None while line search candidates await evaluate().
+    #[getter]
+    fn accepted(&self) -> Option<bool> {
+        self.inner.accepted
+    }
+    /// Epsilon of the step taken (or attempted).
+    #[getter]
+    fn epsilon(&self) -> f64 {
+        self.inner.epsilon
+    }
+    /// Epsilon for the next iteration.
+    #[getter]
+    fn next_epsilon(&self) -> f64 {
+        self.inner.next_epsilon
+    }
+    #[getter]
+    fn eta(&self) -> f64 {
+        self.inner.eta
+    }
+    #[getter]
+    fn kl(&self) -> f64 {
+        self.inner.kl
+    }
+    /// Mean over the batch of the summed cost sum_t c_t.
+    #[getter]
+    fn batch_cost(&self) -> f64 {
+        self.inner.batch_cost
+    }
+    /// Noise-free cost of the controller kept (line search), if measured.
+    #[getter]
+    fn noise_free_cost(&self) -> Option<f64> {
+        self.inner.noise_free_cost
+    }
+    /// Rollouts used by this iteration: batch plus noise-free evaluations.
+    #[getter]
+    fn rollouts(&self) -> usize {
+        self.inner.rollouts
+    }
+    #[getter]
+    fn candidate_epsilons(&self) -> Vec<f64> {
+        self.inner.candidate_epsilons.clone()
+    }
+    #[getter]
+    fn candidate_costs(&self) -> Vec<f64> {
+        self.inner.candidate_costs.clone()
+    }
+    /// Row of the costs passed to evaluate() whose controller is kept; None when the kept
+    /// controller was not evaluated in this iteration.
+    #[getter]
+    fn selected(&self) -> Option<usize> {
+        self.inner.selected
+    }
+    #[getter]
+    fn cost_r2(&self) -> Vec<f64> {
+        self.inner.cost_r2.clone()
+    }
+    #[getter]
+    fn message(&self) -> &str {
+        &self.inner.message
+    }
+
+    /// The fields as a dict (for pandas).
+    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        py_json(py, &serde_json::to_string(&self.inner).expect("an update is plain values"))
+    }
+
+    fn __repr__(&self) -> String {
+        let u = &self.inner;
+        let accepted = u.accepted.map_or("None", |a| if a { "True" } else { "False" });
+        format!(
+            "Update(iteration={}, accepted={accepted}, epsilon={:.3e}, eta={:.3e}, kl={:.3e}, batch_cost={:.6e}, rollouts={})",
+            u.iteration, u.epsilon, u.eta, u.kl, u.batch_cost, u.rollouts
+        )
+    }
+}
+
+/// Iteration state of the method: controller, epsilon, eta and the step rule's memory.
+#[pyclass(name = "Learner", module = "ilqg_rs._core", subclass)]
+pub struct PyLearner {
+    inner: Learner,
+}
+
+#[pymethods]
+impl PyLearner {
+    // v and alpha default to DEFAULT_V and DEFAULT_ALPHA, written out so that Python shows them;
+    // every other default is the core's (Config::new) or None ("the core decides").
+    #[new]
+    #[pyo3(signature = (
+        x0, horizon = None, n_samples = None, cov_ini = 1.0, epsilon = 1e4, step_rule = "line_search",
+        cost_model = "state", seed = None, u0 = None, ridge = 1e-6, psd = true, margin = 0.0,
+        line_search_factors = None, line_search_grow = None, score = "final", targets = None,
+        v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
+        bound_margin = 1.0, envelope = None
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        x0: &Bound<'_, PyAny>,
+        horizon: Option<i64>,
+        n_samples: Option<i64>,
+        cov_ini: f64,
+        epsilon: f64,
+        step_rule: &str,
+        cost_model: &str,
+        seed: Option<i64>,
+        u0: Option<&Bound<'_, PyAny>>,
+        ridge: f64,
+        psd: bool,
+        margin: f64,
+        line_search_factors: Option<Vec<f64>>,
+        line_search_grow: Option<f64>,
+        score: &str,
+        targets: Option<&Bound<'_, PyAny>>,
+        v: f64,
+        alpha: f64,
+        exploration_distance: f64,
+        bounds: Option<&Bound<'_, PyAny>>,
+        bound_margin: f64,
+        envelope: Option<&Bound<'_, PySafetyEnvelope>>,
+    ) -> PyResult<Self> {
+        let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
+        if let Some(u) = u0 {
+            config.u0 = vector_arg("u0", u, None)?;
+        }
+        if let Some(h) = horizon {
+            config.horizon = count_arg("horizon", h, 1)?;
+        }
+        if let Some(n) = n_samples {
+            config.n_samples = count_arg("n_samples", n, 2)?;
+        }
+        config.cov_ini = cov_ini;
+        config.epsilon_ini = epsilon;
+        config.step_rule = StepRule::parse(step_rule)?;
+        config.ridge = ridge;
+        config.psd = psd;
+        config.margin = margin;
+        if let Some(factors) = line_search_factors {
+            config.search_factors = factors;
+        }
+        if let Some(grow) = line_search_grow {
+            config.search_grow = grow;
+        }
+        config.score = Score::parse(score)?;
+        if let Some(t) = targets {
+            let targets = points_arg("targets", t, &["P", "3"], &[None, Some(3)])?;
+            config.task = Some(TaskConfig { v, alpha, exploration_distance, ..TaskConfig::new(targets) });
+        }
+        if let Some(b) = bounds {
+            config.bounds = Some(bounds_arg(b, config.u0.len())?);
+        }
+        config.bound_margin = bound_margin;
+        if let Some(e) = envelope {
+            config = config.with_envelope(e.get().inner.clone());
+        }
+        config.seed = match seed {
+            Some(s) => count_arg("seed", s, 0)? as u64,
+            None => random_seed(),
+        };
+        Ok(Self { inner: Learner::new(config)? })
+    }
+
+    /// The controller to sample the next batch from (carrying the envelope, if any).
+    #[getter]
+    fn controller(&self) -> PyLinearGaussian {
+        PyLinearGaussian { inner: self.inner.rollout_controller() }
+    }
+    /// The safety envelope every controller handed out carries, or None.
+    #[getter]
+    fn envelope(&self) -> Option<PySafetyEnvelope> {
+        self.config().envelope.clone().map(|inner| PySafetyEnvelope { inner })
+    }
+    /// Controllers to run noise-free and pass to evaluate() (line search), in order; empty
+    /// when the learner expects a batch.
+    #[getter]
+    fn candidates(&self) -> Vec<PyLinearGaussian> {
+        self.inner.candidates().into_iter().map(|inner| PyLinearGaussian { inner }).collect()
+    }
+    #[getter]
+    fn epsilon(&self) -> f64 {
+        self.inner.epsilon()
+    }
+    #[getter]
+    fn eta(&self) -> Option<f64> {
+        self.inner.eta()
+    }
+    #[getter]
+    fn iteration(&self) -> usize {
+        self.inner.iteration()
+    }
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.config().seed
+    }
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.config().horizon
+    }
+    #[getter]
+    fn n_samples(&self) -> usize {
+        self.config().n_samples
+    }
+    #[getter]
+    fn cov_ini(&self) -> f64 {
+        self.config().cov_ini
+    }
+    #[getter]
+    fn epsilon_ini(&self) -> f64 {
+        self.config().epsilon_ini
+    }
+    #[getter]
+    fn step_rule(&self) -> &'static str {
+        self.config().step_rule.name()
+    }
+    #[getter]
+    fn cost_model(&self) -> &'static str {
+        self.config().cost_model.name()
+    }
+    #[getter]
+    fn ridge(&self) -> f64 {
+        self.config().ridge
+    }
+    #[getter]
+    fn psd(&self) -> bool {
+        self.config().psd
+    }
+    #[getter]
+    fn margin(&self) -> f64 {
+        self.config().margin
+    }
+    #[getter]
+    fn line_search_factors(&self) -> Vec<f64> {
+        self.config().search_factors.clone()
+    }
+    #[getter]
+    fn line_search_grow(&self) -> f64 {
+        self.config().search_grow
+    }
+    #[getter]
+    fn score(&self) -> &'static str {
+        self.config().score.name()
+    }
+    /// Target points (P, 3) of the "task" model, or None.
+    #[getter]
+    fn targets<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.config().task.as_ref().map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3])).transpose()
+    }
+    /// Action bounds as an (m, 2) array of [low, high] rows, or None; settable.
+    #[getter]
+    fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let rows = |(low, high): &(Vec<f64>, Vec<f64>)| {
+            let values = low.iter().zip(high).flat_map(|(l, h)| [*l, *h]).collect();
+            shaped_array(py, values, &[low.len(), 2])
+        };
+        self.config().bounds.as_ref().map(rows).transpose()
+    }
+    #[setter]
+    fn set_bounds(&mut self, bounds: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let bounds = bounds.map(|b| bounds_arg(b, self.inner.action_dim())).transpose()?;
+        Ok(self.inner.set_bounds(bounds)?)
+    }
+    #[getter]
+    fn bound_margin(&self) -> f64 {
+        self.config().bound_margin
+    }
+    /// v of the distance cost l(d) = d^2 + v log(d^2 + alpha) known to the "task" model.
+    #[getter]
+    fn v(&self) -> Option<f64> {
+        self.config().task.as_ref().map(|t| t.v)
+    }
+    #[getter]
+    fn alpha(&self) -> Option<f64> {
+        self.config().task.as_ref().map(|t| t.alpha)
+    }
+    #[getter]
+    fn exploration_distance(&self) -> Option<f64> {
+        self.config().task.as_ref().map(|t| t.exploration_distance)
+    }
+    #[getter]
+    fn state_dim(&self) -> usize {
+        self.inner.state_dim()
+    }
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+    #[getter]
+    fn x0<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_array(py, self.config().x0.as_slice())
+    }
+    #[getter]
+    fn u0<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_array(py, self.config().u0.as_slice())
+    }
+    /// Noise-free cost of the current controller (line search), once measured.
+    #[getter]
+    fn baseline_cost(&self) -> Option<f64> {
+        self.inner.baseline_cost()
+    }
+
+    /// Standard normal noise (count, T, m) for a batch, reproducible from the seed (count
+    /// defaults to n_samples); each call draws a new, independent block.
+    #[pyo3(signature = (count = None))]
+    fn sample_noise<'py>(&mut self, py: Python<'py>, count: Option<i64>) -> PyResult<Bound<'py, PyAny>> {
+        let count = match count {
+            Some(c) => count_arg("count", c, 0)?,
+            None => self.config().n_samples,
+        };
+        let (horizon, m) = (self.config().horizon, self.inner.action_dim());
+        let values = self.inner.sample_noise(count);
+        shaped_array(py, values, &[count, horizon, m])
+    }
+
+    /// Takes a batch from `controller`: states (N, T+1, n), actions (N, T, m), costs (N, T+1),
+    /// and for the "task" model tool_points (N, T+1, P, 3).
+    #[pyo3(signature = (states, actions, costs, tool_points = None))]
+    fn tell(
+        &mut self,
+        py: Python<'_>,
+        states: &Bound<'_, PyAny>,
+        actions: &Bound<'_, PyAny>,
+        costs: &Bound<'_, PyAny>,
+        tool_points: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyUpdate> {
+        let dims = (self.config().horizon, self.inner.state_dim(), self.inner.action_dim());
+        let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
+        let points = match (tool_points, self.task_points()) {
+            (Some(obj), Some(p)) => Some(points_arg(
+                "tool_points",
+                obj,
+                &["N", "T+1", "P", "3"],
+                &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
+            )?),
+            _ => None,
+        };
+        let inner = &mut self.inner;
+        Ok(detach(py, || inner.tell(&batch.view()?, points.as_deref()))?.into())
+    }
+
+    /// Noise-free costs (C, T+1) of the first C candidates; completes a line search iteration.
+    /// The "task" model also needs their states (C, T+1, n) and tool_points (C, T+1, P, 3).
+    #[pyo3(signature = (costs, states = None, tool_points = None))]
+    fn evaluate(
+        &mut self,
+        py: Python<'_>,
+        costs: &Bound<'_, PyAny>,
+        states: Option<&Bound<'_, PyAny>>,
+        tool_points: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyUpdate> {
+        let width = self.config().horizon + 1;
+        let c = as_array("costs", costs)?;
+        check_shape("costs", &c.as_array(), &["C", "T+1"], &[None, Some(width)])?;
+        let count = c.as_array().shape()[0];
+        let values: Vec<f64> = c.as_array().iter().copied().collect();
+        let n = self.inner.state_dim();
+        let rollouts = match (states, tool_points, self.task_points()) {
+            (Some(s), Some(p), Some(n_points)) => Some((
+                points_arg("states", s, &["C", "T+1", "n"], &[Some(count), Some(width), Some(n)])?,
+                points_arg("tool_points", p, &["C", "T+1", "P", "3"], &[Some(count), Some(width), Some(n_points), Some(3)])?,
+            )),
+            _ => None,
+        };
+        let inner = &mut self.inner;
+        let rollouts = rollouts.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
+        Ok(detach(py, || inner.evaluate(&values, count, rollouts))?.into())
+    }
+
+    /// Whether the noise-free costs (C, T+1) of the first C candidates suffice: all are
+    /// evaluated, or the score rose again after an improvement (smaller steps would not win).
+    fn evaluation_complete(&self, costs: &Bound<'_, PyAny>) -> PyResult<bool> {
+        let width = self.config().horizon + 1;
+        let c = as_array("costs", costs)?;
+        let view = c.as_array();
+        let count = if view.ndim() == 2 && view.shape()[0] == 0 {
+            0
+        } else {
+            check_shape("costs", &view, &["C", "T+1"], &[None, Some(width)])?;
+            view.shape()[0]
+        };
+        let values: Vec<f64> = view.iter().copied().collect();
+        Ok(self.inner.evaluation_complete(&values, count)?)
+    }
+
+    /// Noise-free rollout of the current controller kept by the "task" model:
+    /// (states (T+1, n), tool points (T+1, P, 3)), or None.
+    #[getter]
+    fn reference<'py>(&self, py: Python<'py>) -> PyResult<Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>> {
+        let (Some(r), Some(p)) = (self.inner.reference(), self.task_points()) else { return Ok(None) };
+        let width = self.config().horizon + 1;
+        Ok(Some((
+            shaped_array(py, r.states.clone(), &[width, self.inner.state_dim()])?,
+            shaped_array(py, r.points.clone(), &[width, p, 3])?,
+        )))
+    }
+
+    fn __getnewargs__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        PyTuple::new(py, [vector_array(py, self.config().x0.as_slice())])
+    }
+
+    /// The whole state as a dict of plain values (numbers, lists, strings), versioned: JSON as
+    /// it is, exact when read back.
+    fn __getstate__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        Ok(py_json(py, &self.inner.to_json())?.cast_into::<PyDict>()?)
+    }
+
+    /// Takes a state of `__getstate__` (or its JSON text); every field is checked.
+    fn __setstate__(&mut self, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.inner = from_state(state)?;
+        Ok(())
+    }
+
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other.cast::<PyLearner>().is_ok_and(|o| o.borrow().inner == self.inner)
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.config();
+        format!(
+            "Learner(n={}, m={}, horizon={}, n_samples={}, step_rule='{}', cost_model='{}', iteration={}, epsilon={:.3e})",
+            self.inner.state_dim(),
+            self.inner.action_dim(),
+            c.horizon,
+            c.n_samples,
+            c.step_rule.name(),
+            c.cost_model.name(),
+            self.inner.iteration(),
+            self.inner.epsilon()
+        )
+    }
+}
+
+impl PyLearner {
+    fn config(&self) -> &Config {
+        self.inner.config()
+    }
+
+    /// Number of tool points of the "task" model's targets (None for the other models).
+    fn task_points(&self) -> Option<usize> {
+        self.config().task_model().map(|t| t.n_points())
+    }
+}

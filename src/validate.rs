@@ -1,0 +1,93 @@
+//! The checks every input of the core passes: sizes, finiteness, symmetry, definiteness.
+//!
+//! A module of its own, imported by the types it guards, so that no two of them import each
+//! other. Each check names the argument (and the time step, `name[t]`) in its error.
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+
+use crate::dense::symmetrize;
+use crate::error::{shape_error, CoreError, Result};
+
+/// Relative tolerance for the symmetry check of covariances given as input.
+const SYMMETRY_TOLERANCE: f64 = 1e-8;
+
+/// `NonFinite` unless every value is finite.
+pub(crate) fn check_finite(name: &str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(CoreError::NonFinite { name: name.to_string() })
+    }
+}
+
+fn label(name: &str, step: Option<usize>) -> String {
+    match step {
+        Some(t) => format!("{name}[{t}]"),
+        None => name.to_string(),
+    }
+}
+
+/// A `(rows, cols)` matrix of finite numbers (`step`: the time step it belongs to, if any).
+pub(crate) fn check_matrix(name: &str, step: Option<usize>, mat: &DMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
+    if mat.shape() != (rows, cols) {
+        return Err(shape_error(&label(name, step), format!("({rows}, {cols})"), format!("{:?}", mat.shape())));
+    }
+    check_finite(name, mat.as_slice())
+}
+
+/// A `(len,)` vector of finite numbers.
+pub(crate) fn check_vector(name: &str, step: Option<usize>, v: &DVector<f64>, len: usize) -> Result<()> {
+    if v.len() != len {
+        return Err(shape_error(&label(name, step), format!("({len},)"), format!("({},)", v.len())));
+    }
+    check_finite(name, v.as_slice())
+}
+
+/// `BadCovariance` when `max |A - A'|` exceeds a relative tolerance.
+pub(crate) fn check_symmetric(name: &str, step: Option<usize>, mat: &DMatrix<f64>) -> Result<()> {
+    let scale = mat.amax().max(1e-300);
+    let asym = (mat - mat.transpose()).amax();
+    if asym > SYMMETRY_TOLERANCE * scale {
+        return Err(CoreError::BadCovariance {
+            name: name.into(),
+            step,
+            message: format!("not symmetric (max |A - A'| = {asym:.3e})"),
+        });
+    }
+    Ok(())
+}
+
+/// `BadCovariance` when the smallest eigenvalue is below `-1e-9` of the largest entry.
+pub(crate) fn check_psd(name: &str, step: Option<usize>, mat: &DMatrix<f64>) -> Result<()> {
+    let scale = mat.amax();
+    if scale == 0.0 {
+        return Ok(());
+    }
+    let min_eig = SymmetricEigen::new(symmetrize(mat.clone())).eigenvalues.min();
+    if min_eig < -1e-9 * scale {
+        return Err(CoreError::BadCovariance {
+            name: name.into(),
+            step,
+            message: format!("not positive semi-definite (smallest eigenvalue {min_eig:.3e})"),
+        });
+    }
+    Ok(())
+}
+
+/// `Invalid` unless `value` is positive and finite.
+pub(crate) fn check_positive(name: &str, value: f64) -> Result<()> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(crate::error::invalid(name, format!("expected a positive finite number, got {value}")))
+    }
+}
+
+/// `Invalid` unless `value` is finite and `>= 0`.
+pub(crate) fn check_non_negative(name: &str, value: f64) -> Result<()> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(crate::error::invalid(name, format!("expected a finite number >= 0, got {value}")))
+    }
+}
