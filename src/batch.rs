@@ -43,7 +43,15 @@ impl<'a> Batch<'a> {
         for (name, values) in [("states", states), ("actions", actions), ("costs", costs)] {
             check_finite(name, values)?;
         }
-        Ok(Self { n_samples, horizon, state_dim, action_dim, states, actions, costs })
+        Ok(Self {
+            n_samples,
+            horizon,
+            state_dim,
+            action_dim,
+            states,
+            actions,
+            costs,
+        })
     }
 
     pub fn state(&self, sample: usize, t: usize) -> &'a [f64] {
@@ -62,4 +70,3 @@ impl<'a> Batch<'a> {
         self.costs.iter().sum::<f64>() / self.n_samples as f64
     }
 }
-

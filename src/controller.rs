@@ -71,18 +71,18 @@ impl LinearGaussian {
     /// # Errors
     /// `Shape` for inconsistent sizes, `NonFinite`, `BadCovariance` when a `S_t` is not
     /// symmetric or not positive definite.
-    pub fn new(
-        gains: Vec<DMatrix<f64>>,
-        offsets: Vec<DVector<f64>>,
-        cov: Vec<DMatrix<f64>>,
-    ) -> Result<Self> {
+    pub fn new(gains: Vec<DMatrix<f64>>, offsets: Vec<DVector<f64>>, cov: Vec<DMatrix<f64>>) -> Result<Self> {
         let horizon = gains.len();
         if horizon == 0 {
             return Err(shape_error("K", "(T, m, n) with T >= 1".into(), "T = 0".into()));
         }
         let (m, n) = gains[0].shape();
         if m == 0 || n == 0 {
-            return Err(shape_error("K", "(T, m, n) with m, n >= 1".into(), format!("(T, {m}, {n})")));
+            return Err(shape_error(
+                "K",
+                "(T, m, n) with m, n >= 1".into(),
+                format!("(T, {m}, {n})"),
+            ));
         }
         if offsets.len() != horizon || cov.len() != horizon {
             return Err(shape_error(
@@ -111,7 +111,15 @@ impl LinearGaussian {
             precision.push(symmetrize(chol.inverse()));
             sqrt_cov.push(l);
         }
-        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
+        Ok(Self {
+            gains,
+            offsets,
+            cov,
+            sqrt_cov,
+            precision,
+            log_det_cov,
+            envelope: None,
+        })
     }
 
     /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
@@ -139,7 +147,15 @@ impl LinearGaussian {
             precision.push(q_uu);
             sqrt_cov.push(a);
         }
-        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
+        Self {
+            gains,
+            offsets,
+            cov,
+            sqrt_cov,
+            precision,
+            log_det_cov,
+            envelope: None,
+        }
     }
 
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
@@ -164,9 +180,19 @@ impl LinearGaussian {
             return Err(shape_error("K", "(T, m, n) with T >= 1".into(), "T = 0".into()));
         }
         let (m, n) = gains[0].shape();
-        for (name, len) in [("k", offsets.len()), ("cov", cov.len()), ("sqrt_cov", sqrt_cov.len()), ("precision", precision.len()), ("log_det_cov", log_det_cov.len())] {
+        for (name, len) in [
+            ("k", offsets.len()),
+            ("cov", cov.len()),
+            ("sqrt_cov", sqrt_cov.len()),
+            ("precision", precision.len()),
+            ("log_det_cov", log_det_cov.len()),
+        ] {
             if len != horizon {
-                return Err(shape_error(name, format!("T = {horizon} steps like K"), format!("{len} steps")));
+                return Err(shape_error(
+                    name,
+                    format!("T = {horizon} steps like K"),
+                    format!("{len} steps"),
+                ));
             }
         }
         check_finite("log_det_cov", &log_det_cov)?;
@@ -182,12 +208,25 @@ impl LinearGaussian {
             let factor_error = (a * a.transpose() - &cov[t]).amax() / cov[t].amax().max(1e-300);
             let inverse_error = (a.transpose() * &precision[t] * a - DMatrix::identity(m, m)).amax();
             let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
-            let triangular = (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
-            if !(factor_error <= 1e-6 && inverse_error <= 1e-4 && triangular && (log_det - log_det_cov[t]).abs() <= 1e-6 * (1.0 + log_det.abs())) {
+            let triangular =
+                (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
+            if !(factor_error <= 1e-6
+                && inverse_error <= 1e-4
+                && triangular
+                && (log_det - log_det_cov[t]).abs() <= 1e-6 * (1.0 + log_det.abs()))
+            {
                 return Err(invalid_factor(t));
             }
         }
-        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
+        Ok(Self {
+            gains,
+            offsets,
+            cov,
+            sqrt_cov,
+            precision,
+            log_det_cov,
+            envelope: None,
+        })
     }
 
     /// The initial controller of the method: `K_t = 0`, `k_t = u0`, `S_t = cov_ini * I`.
@@ -196,7 +235,10 @@ impl LinearGaussian {
     /// `Invalid` when `cov_ini` is not positive and finite, `NonFinite` for `u0`.
     pub fn initial(horizon: usize, state_dim: usize, u0: &DVector<f64>, cov_ini: f64) -> Result<Self> {
         if !(cov_ini.is_finite() && cov_ini > 0.0) {
-            return Err(crate::error::invalid("cov_ini", format!("expected a positive finite number, got {cov_ini}")));
+            return Err(crate::error::invalid(
+                "cov_ini",
+                format!("expected a positive finite number, got {cov_ini}"),
+            ));
         }
         let m = u0.len();
         Self::new(
@@ -226,12 +268,17 @@ impl LinearGaussian {
             if e.dim() != m || m != n {
                 return Err(shape_error(
                     "envelope",
-                    format!("{m} joints for a controller with m = n (the state is the joints), (T, m, n) = (T, {m}, {n})"),
+                    format!(
+                        "{m} joints for a controller with m = n (the state is the joints), (T, m, n) = (T, {m}, {n})"
+                    ),
                     format!("{} joints", e.dim()),
                 ));
             }
         }
-        Ok(Self { envelope, ..self.clone() })
+        Ok(Self {
+            envelope,
+            ..self.clone()
+        })
     }
 
     /// The action at step `t` for the state `x` `(n,)` into `out` `(m,)`: `K_t x + k_t + A_t ε`
@@ -277,7 +324,6 @@ fn invalid_factor(t: usize) -> CoreError {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -297,7 +343,10 @@ mod tests {
             Err(CoreError::BadCovariance { .. })
         ));
         let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
-        assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
+        assert!(matches!(
+            LinearGaussian::new(gains, offsets, vec![nan]),
+            Err(CoreError::NonFinite { .. })
+        ));
     }
 
     #[test]

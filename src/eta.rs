@@ -8,10 +8,10 @@
 //! 3. otherwise bracket between that boundary and `ETA_MAX` with geometric means until
 //!    `|KL - epsilon| <= 0.1 epsilon`.
 
+use crate::controller::LinearGaussian;
 use crate::error::{CoreError, Result};
 use crate::kl::kl_divergence;
 use crate::lqr::{backward_with, KlTerms};
-use crate::controller::LinearGaussian;
 use crate::model::LocalModel;
 
 pub const ETA_MIN: f64 = 1e-8;
@@ -47,7 +47,9 @@ fn pd_boundary_with(model: &LocalModel, kl: &[KlTerms]) -> Result<(f64, LinearGa
     loop {
         match backward(eta) {
             Ok(controller) => {
-                let Some(mut lo): Option<f64> = last_failure else { return Ok((eta, controller)) };
+                let Some(mut lo): Option<f64> = last_failure else {
+                    return Ok((eta, controller));
+                };
                 let (mut hi, mut best) = (eta, controller);
                 while hi / lo >= 1.01 {
                     let mid = (lo * hi).sqrt();
@@ -86,15 +88,27 @@ pub fn solve_eta(model: &LocalModel, prev: &LinearGaussian, epsilon: f64) -> Res
 ///
 /// # Errors
 /// As [`solve_eta`].
-pub fn solve_eta_with(model: &LocalModel, prev: &LinearGaussian, kl_terms: &[KlTerms], epsilon: f64) -> Result<Solution> {
+pub fn solve_eta_with(
+    model: &LocalModel,
+    prev: &LinearGaussian,
+    kl_terms: &[KlTerms],
+    epsilon: f64,
+) -> Result<Solution> {
     if !(epsilon.is_finite() && epsilon > 0.0) {
-        return Err(crate::error::invalid("epsilon", format!("expected a positive finite number, got {epsilon}")));
+        return Err(crate::error::invalid(
+            "epsilon",
+            format!("expected a positive finite number, got {epsilon}"),
+        ));
     }
     let backward = |eta: f64| backward_with(model, kl_terms, eta);
     let (eta_pd, controller) = pd_boundary_with(model, kl_terms)?;
     let kl = kl_divergence(&controller, prev, model)?;
     if kl <= (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution { controller, eta: eta_pd, kl });
+        return Ok(Solution {
+            controller,
+            eta: eta_pd,
+            kl,
+        });
     }
     let top = backward(ETA_MAX)?;
     let kl_top = kl_divergence(&top, prev, model)?;
@@ -104,10 +118,18 @@ pub fn solve_eta_with(model: &LocalModel, prev: &LinearGaussian, kl_terms: &[KlT
         });
     }
     if kl_top > (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution { controller: top, eta: ETA_MAX, kl: kl_top });
+        return Ok(Solution {
+            controller: top,
+            eta: ETA_MAX,
+            kl: kl_top,
+        });
     }
     let (mut lo, mut hi) = (eta_pd, ETA_MAX);
-    let mut feasible = Solution { controller: top, eta: ETA_MAX, kl: kl_top };
+    let mut feasible = Solution {
+        controller: top,
+        eta: ETA_MAX,
+        kl: kl_top,
+    };
     for _ in 0..MAX_BISECTIONS {
         if hi / lo < 1.0 + 1e-9 {
             break;
@@ -162,7 +184,11 @@ mod tests {
         let prev = LinearGaussian::initial(1, 3, &DVector::zeros(3), 1.0).unwrap();
         for epsilon in [0.1, 1.0, 30.0] {
             let sol = solve_eta(&model, &prev, epsilon).unwrap();
-            assert!((sol.kl - epsilon).abs() <= 0.1 * epsilon, "eps {epsilon}: kl {}", sol.kl);
+            assert!(
+                (sol.kl - epsilon).abs() <= 0.1 * epsilon,
+                "eps {epsilon}: kl {}",
+                sol.kl
+            );
         }
     }
 

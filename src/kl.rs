@@ -98,22 +98,48 @@ impl Propagation {
 
     /// `N(mu_t, Sigma_t) -> N(mu_{t+1}, Sigma_{t+1})` in place:
     /// `x_{t+1} = (F_x + F_u K) x + F_u (k + A eps) + f + w`.
-    fn step(&mut self, model: &LocalModel, controller: &LinearGaussian, t: usize, mean: &mut DVector<f64>, cov: &mut DMatrix<f64>) {
+    fn step(
+        &mut self,
+        model: &LocalModel,
+        controller: &LinearGaussian,
+        t: usize,
+        mean: &mut DVector<f64>,
+        cov: &mut DMatrix<f64>,
+    ) {
         let n = mean.len();
         let m = controller.action_dim();
         let f = model.dyn_matrix[t].as_slice();
         let (f_x, f_u) = f.split_at(n * n); // column-major: the first n columns are F_x
-        gemm(n, m, n, f_u, controller.gains[t].as_slice(), self.closed_loop.as_mut_slice());
+        gemm(
+            n,
+            m,
+            n,
+            f_u,
+            controller.gains[t].as_slice(),
+            self.closed_loop.as_mut_slice(),
+        );
         for (c, fx) in self.closed_loop.as_mut_slice().iter_mut().zip(f_x) {
             *c += fx;
         }
         mul_vec_into(&self.closed_loop, mean.as_slice(), &mut self.next_mean);
         gemm(n, m, 1, f_u, controller.offsets[t].as_slice(), &mut self.scratch);
-        for ((x, a), b) in self.next_mean.iter_mut().zip(&self.scratch).zip(model.dyn_offset[t].iter()) {
+        for ((x, a), b) in self
+            .next_mean
+            .iter_mut()
+            .zip(&self.scratch)
+            .zip(model.dyn_offset[t].iter())
+        {
             *x += a + b;
         }
         mean.as_mut_slice().copy_from_slice(&self.next_mean);
-        gemm(n, m, m, f_u, controller.sqrt_cov[t].as_slice(), self.fu_a.as_mut_slice());
+        gemm(
+            n,
+            m,
+            m,
+            f_u,
+            controller.sqrt_cov[t].as_slice(),
+            self.fu_a.as_mut_slice(),
+        );
         mul_into(&self.closed_loop, cov, &mut self.closed_cov);
         mul_tr_into(&self.closed_cov, &self.closed_loop, cov);
         let mut noise = DMatrix::zeros(n, n);
@@ -136,8 +162,7 @@ pub fn expected_cost(model: &LocalModel, controller: &LinearGaussian) -> Result<
     let n = model.state_dim();
     let m = model.action_dim();
     let mut total = 0.0;
-    for t in 0..model.horizon() {
-        let (mean, cov) = &marginals[t];
+    for (t, (mean, cov)) in marginals.iter().enumerate().take(model.horizon()) {
         let gain = &controller.gains[t];
         let mut z_mean = DVector::zeros(n + m);
         z_mean.rows_mut(0, n).copy_from(mean);
@@ -147,7 +172,9 @@ pub fn expected_cost(model: &LocalModel, controller: &LinearGaussian) -> Result<
         z_cov.view_mut((0, 0), (n, n)).copy_from(cov);
         z_cov.view_mut((n, 0), (m, n)).copy_from(&k_sigma);
         z_cov.view_mut((0, n), (n, m)).copy_from(&k_sigma.transpose());
-        z_cov.view_mut((n, n), (m, m)).copy_from(&(&k_sigma * gain.transpose() + &controller.cov[t]));
+        z_cov
+            .view_mut((n, n), (m, m))
+            .copy_from(&(&k_sigma * gain.transpose() + &controller.cov[t]));
         total += quadratic_expectation(&model.cost_zz[t], &model.cost_z[t], &z_mean, &z_cov);
     }
     let (mean, cov) = &marginals[model.horizon()];
@@ -191,8 +218,18 @@ mod tests {
     #[test]
     fn one_step_kl_matches_the_gaussian_formula() {
         // T = 1, same gain: KL = KL(N(k1, s1) || N(k0, s0)) independent of the state.
-        let new = LinearGaussian::new(vec![DMatrix::zeros(1, 1)], vec![DVector::from_element(1, 1.0)], vec![DMatrix::from_element(1, 1, 0.5)]).unwrap();
-        let old = LinearGaussian::new(vec![DMatrix::zeros(1, 1)], vec![DVector::from_element(1, 0.0)], vec![DMatrix::from_element(1, 1, 2.0)]).unwrap();
+        let new = LinearGaussian::new(
+            vec![DMatrix::zeros(1, 1)],
+            vec![DVector::from_element(1, 1.0)],
+            vec![DMatrix::from_element(1, 1, 0.5)],
+        )
+        .unwrap();
+        let old = LinearGaussian::new(
+            vec![DMatrix::zeros(1, 1)],
+            vec![DVector::from_element(1, 0.0)],
+            vec![DMatrix::from_element(1, 1, 2.0)],
+        )
+        .unwrap();
         let expected = 0.5 * (0.5 / 2.0 - 1.0 + (2.0f64 / 0.5).ln() + 1.0 / 2.0);
         assert!((kl_divergence(&new, &old, &model(1)).unwrap() - expected).abs() < 1e-14);
     }
@@ -203,14 +240,24 @@ mod tests {
         m.x0_cov = DMatrix::zeros(1, 1);
         m.dyn_cov = vec![DMatrix::zeros(1, 1)];
         m.final_xx = DMatrix::from_element(1, 1, 2.0);
-        let ctrl = LinearGaussian::new(vec![DMatrix::zeros(1, 1)], vec![DVector::from_element(1, 0.5)], vec![DMatrix::from_element(1, 1, 0.3)]).unwrap();
+        let ctrl = LinearGaussian::new(
+            vec![DMatrix::zeros(1, 1)],
+            vec![DVector::from_element(1, 0.5)],
+            vec![DMatrix::from_element(1, 1, 0.3)],
+        )
+        .unwrap();
         // x1 = 0.8 + 0.5 + 0.1 + u-noise (var 0.3): E[x1^2] = 1.4^2 + 0.3.
         assert!((expected_cost(&m, &ctrl).unwrap() - (1.4f64.powi(2) + 0.3)).abs() < 1e-12);
     }
 
     #[test]
     fn marginals_follow_the_closed_loop() {
-        let ctrl = LinearGaussian::new(vec![DMatrix::from_element(1, 1, -0.5)], vec![DVector::from_element(1, 0.3)], vec![DMatrix::from_element(1, 1, 0.2)]).unwrap();
+        let ctrl = LinearGaussian::new(
+            vec![DMatrix::from_element(1, 1, -0.5)],
+            vec![DVector::from_element(1, 0.3)],
+            vec![DMatrix::from_element(1, 1, 0.2)],
+        )
+        .unwrap();
         let marg = state_marginals(&model(1), &ctrl).unwrap();
         // x1 = (0.8 - 0.5) x0 + 0.3 + 0.1 + noise.
         assert!((marg[1].0[0] - (0.3 * 1.0 + 0.4)).abs() < 1e-14);

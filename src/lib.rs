@@ -25,14 +25,14 @@ mod validate;
 #[cfg(feature = "python")]
 mod python;
 
+pub use batch::Batch;
+pub use controller::LinearGaussian;
 pub use envelope::{EnvelopeMode, SafetyEnvelope};
 pub use error::{CoreError, Result};
 pub use eta::{solve_eta, solve_eta_with, Solution};
 pub use kl::{expected_cost, kl_divergence, state_marginals};
 pub use learner::{Config, Learner, StepRule, Update};
 pub use lqr::backward;
-pub use batch::Batch;
-pub use controller::LinearGaussian;
 pub use model::LocalModel;
 pub use regression::{fit, CostModel, Fit};
 

@@ -77,7 +77,11 @@ impl LocalModel {
         }
         let (n, nm) = self.dyn_matrix[0].shape();
         if nm <= n {
-            return Err(shape_error("F", "(T, n, n+m) with m >= 1".into(), format!("(T, {n}, {nm})")));
+            return Err(shape_error(
+                "F",
+                "(T, n, n+m) with m >= 1".into(),
+                format!("(T, {n}, {nm})"),
+            ));
         }
         for (name, len) in [
             ("f", self.dyn_offset.len()),
@@ -86,7 +90,11 @@ impl LocalModel {
             ("cost_z", self.cost_z.len()),
         ] {
             if len != horizon {
-                return Err(shape_error(name, format!("T = {horizon} steps like F"), format!("{len} steps")));
+                return Err(shape_error(
+                    name,
+                    format!("T = {horizon} steps like F"),
+                    format!("{len} steps"),
+                ));
             }
         }
         for t in 0..horizon {
@@ -132,4 +140,3 @@ impl LocalModel {
         Ok(())
     }
 }
-

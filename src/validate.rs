@@ -28,9 +28,19 @@ fn label(name: &str, step: Option<usize>) -> String {
 }
 
 /// A `(rows, cols)` matrix of finite numbers (`step`: the time step it belongs to, if any).
-pub(crate) fn check_matrix(name: &str, step: Option<usize>, mat: &DMatrix<f64>, rows: usize, cols: usize) -> Result<()> {
+pub(crate) fn check_matrix(
+    name: &str,
+    step: Option<usize>,
+    mat: &DMatrix<f64>,
+    rows: usize,
+    cols: usize,
+) -> Result<()> {
     if mat.shape() != (rows, cols) {
-        return Err(shape_error(&label(name, step), format!("({rows}, {cols})"), format!("{:?}", mat.shape())));
+        return Err(shape_error(
+            &label(name, step),
+            format!("({rows}, {cols})"),
+            format!("{:?}", mat.shape()),
+        ));
     }
     check_finite(name, mat.as_slice())
 }
@@ -38,7 +48,11 @@ pub(crate) fn check_matrix(name: &str, step: Option<usize>, mat: &DMatrix<f64>, 
 /// A `(len,)` vector of finite numbers.
 pub(crate) fn check_vector(name: &str, step: Option<usize>, v: &DVector<f64>, len: usize) -> Result<()> {
     if v.len() != len {
-        return Err(shape_error(&label(name, step), format!("({len},)"), format!("({},)", v.len())));
+        return Err(shape_error(
+            &label(name, step),
+            format!("({len},)"),
+            format!("({},)", v.len()),
+        ));
     }
     check_finite(name, v.as_slice())
 }
@@ -79,7 +93,10 @@ pub(crate) fn check_positive(name: &str, value: f64) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(crate::error::invalid(name, format!("expected a positive finite number, got {value}")))
+        Err(crate::error::invalid(
+            name,
+            format!("expected a positive finite number, got {value}"),
+        ))
     }
 }
 
@@ -88,6 +105,9 @@ pub(crate) fn check_non_negative(name: &str, value: f64) -> Result<()> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(crate::error::invalid(name, format!("expected a finite number >= 0, got {value}")))
+        Err(crate::error::invalid(
+            name,
+            format!("expected a finite number >= 0, got {value}"),
+        ))
     }
 }

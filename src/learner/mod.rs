@@ -191,13 +191,20 @@ impl Learner {
             None => Vec::new(),
             Some(p) => {
                 let baseline = p.with_baseline.then_some(&self.controller);
-                baseline.into_iter().chain(p.candidates.iter().map(|c| &c.controller)).map(|c| self.enveloped(c)).collect()
+                baseline
+                    .into_iter()
+                    .chain(p.candidates.iter().map(|c| &c.controller))
+                    .map(|c| self.enveloped(c))
+                    .collect()
             }
         }
     }
 
     fn enveloped(&self, controller: &LinearGaussian) -> LinearGaussian {
-        LinearGaussian { envelope: self.config.envelope.clone(), ..controller.clone() }
+        LinearGaussian {
+            envelope: self.config.envelope.clone(),
+            ..controller.clone()
+        }
     }
 
     /// `count x T x m` standard normal numbers, C-order, reproducible from the seed.
@@ -222,10 +229,17 @@ impl Learner {
         let expected = (self.config.horizon, self.state_dim(), self.action_dim());
         let got = (batch.horizon, batch.state_dim, batch.action_dim);
         if expected != got {
-            return Err(shape_error("states/actions", format!("(N, T, n, m) with (T, n, m) = {expected:?}"), format!("{got:?}")));
+            return Err(shape_error(
+                "states/actions",
+                format!("(N, T, n, m) with (T, n, m) = {expected:?}"),
+                format!("{got:?}"),
+            ));
         }
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
-            return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
+            return Err(invalid(
+                "tool_points",
+                "cost_model='task' needs the batch's tool points (N, T+1, P, 3)",
+            ));
         }
         match self.config.step_rule {
             StepRule::Paper => self.tell_paper(batch, tool_points),
@@ -242,7 +256,10 @@ impl Learner {
                     targets: &task.targets,
                     v: task.v,
                     alpha: task.alpha,
-                    reference: self.reference.as_ref().map(|r| (r.states.as_slice(), r.points.as_slice())),
+                    reference: self
+                        .reference
+                        .as_ref()
+                        .map(|r| (r.states.as_slice(), r.points.as_slice())),
                 };
                 fit_task(batch, &data, self.config.ridge)
             }
@@ -256,7 +273,13 @@ impl Learner {
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
             let epsilon = 0.5 * self.epsilon.min(acc.step_kl);
-            let sol = solve_within_bounds(&self.config, &acc.model, &acc.sampler, &KlTerms::of(&acc.sampler), epsilon)?;
+            let sol = solve_within_bounds(
+                &self.config,
+                &acc.model,
+                &acc.sampler,
+                &KlTerms::of(&acc.sampler),
+                epsilon,
+            )?;
             let message = format!(
                 "rejected: batch cost {batch_cost:.6e} > accepted {:.6e}; epsilon {epsilon_before:.3e} -> {epsilon:.3e}",
                 acc.batch_cost
@@ -266,7 +289,13 @@ impl Learner {
             return Ok(self.finish_step(sol, false, epsilon, batch_cost, batch.n_samples, Vec::new(), message));
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = solve_within_bounds(&self.config, &fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
+        let sol = solve_within_bounds(
+            &self.config,
+            &fitted.model,
+            &self.controller,
+            &KlTerms::of(&self.controller),
+            self.epsilon,
+        )?;
         self.accepted = Some(Accepted {
             model: fitted.model,
             sampler: self.controller.clone(),
@@ -274,7 +303,15 @@ impl Learner {
             step_kl: sol.kl,
         });
         let epsilon = self.epsilon;
-        Ok(self.finish_step(sol, true, epsilon, batch_cost, batch.n_samples, fitted.cost_r2, String::new()))
+        Ok(self.finish_step(
+            sol,
+            true,
+            epsilon,
+            batch_cost,
+            batch.n_samples,
+            fitted.cost_r2,
+            String::new(),
+        ))
     }
 
     fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
@@ -285,13 +322,19 @@ impl Learner {
             let actual = mem.batch_cost - batch_cost;
             let multiplier = (predicted / (2.0 * (predicted - actual).max(1e-4))).clamp(0.1, 10.0);
             let multiplier = if multiplier.is_finite() { multiplier } else { 0.1 };
-            let epsilon = (self.epsilon * multiplier)
-                .clamp(1e-6 * self.config.epsilon_ini, 10.0 * self.config.epsilon_ini);
+            let epsilon =
+                (self.epsilon * multiplier).clamp(1e-6 * self.config.epsilon_ini, 10.0 * self.config.epsilon_ini);
             message = format!("predicted {predicted:.4e}, actual {actual:.4e}: epsilon x{multiplier:.3}");
             self.epsilon = epsilon;
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = solve_within_bounds(&self.config, &fitted.model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)?;
+        let sol = solve_within_bounds(
+            &self.config,
+            &fitted.model,
+            &self.controller,
+            &KlTerms::of(&self.controller),
+            self.epsilon,
+        )?;
         self.gps = Some(GpsMemory {
             model: fitted.model,
             sampler: self.controller.clone(),
@@ -317,7 +360,12 @@ impl Learner {
             match solve_within_bounds(&self.config, &fitted.model, &self.controller, &kl_terms, epsilon) {
                 // Where the bound is inactive several epsilons give the same controller.
                 Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
-                Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
+                Ok(sol) => candidates.push(Candidate {
+                    controller: sol.controller,
+                    epsilon,
+                    eta: sol.eta,
+                    kl: sol.kl,
+                }),
                 Err(e) => {
                     first_error.get_or_insert(e);
                 }
@@ -348,7 +396,10 @@ impl Learner {
             candidate_costs: Vec::new(),
             selected: None,
             cost_r2: fitted.cost_r2,
-            message: format!("{} candidates to evaluate", pending.candidates.len() + pending.with_baseline as usize),
+            message: format!(
+                "{} candidates to evaluate",
+                pending.candidates.len() + pending.with_baseline as usize
+            ),
         };
         self.pending = Some(pending);
         Ok(update)
@@ -364,7 +415,9 @@ impl Learner {
     /// `(C', T+1, P, 3)`, required by the "task" model (the kept one anchors the next fit).
     pub fn evaluate(&mut self, costs: &[f64], count: usize, rollouts: Option<(&[f64], &[f64])>) -> Result<Update> {
         let Some(pending) = self.pending.take() else {
-            return Err(CoreError::Protocol { message: "evaluate: no candidates await evaluation (call tell first)".into() });
+            return Err(CoreError::Protocol {
+                message: "evaluate: no candidates await evaluation (call tell first)".into(),
+            });
         };
         if let Err(e) = self.check_evaluation(&pending, costs, count, rollouts) {
             self.pending = Some(pending);
@@ -375,7 +428,10 @@ impl Learner {
         let (baseline, evaluated) = if pending.with_baseline {
             (totals[0], &totals[1..])
         } else {
-            (self.baseline_cost.expect("baseline known when not evaluated"), &totals[..])
+            (
+                self.baseline_cost.expect("baseline known when not evaluated"),
+                &totals[..],
+            )
         };
         let best = evaluated
             .iter()
@@ -388,7 +444,10 @@ impl Learner {
                 let chosen = pending.candidates[i].clone();
                 self.controller = chosen.controller;
                 self.epsilon = chosen.epsilon;
-                let message = format!("accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
+                let message = format!(
+                    "accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}",
+                    chosen.epsilon
+                );
                 (true, chosen.eta, chosen.kl, cost, message)
             }
             None => {
@@ -443,12 +502,18 @@ impl Learner {
     /// is unimodal in practice, so the remaining, smaller steps would not be chosen.
     pub fn evaluation_complete(&self, costs: &[f64], count: usize) -> Result<bool> {
         let Some(pending) = &self.pending else {
-            return Err(CoreError::Protocol { message: "evaluation_complete: no candidates await evaluation".into() });
+            return Err(CoreError::Protocol {
+                message: "evaluation_complete: no candidates await evaluation".into(),
+            });
         };
         let width = self.config.horizon + 1;
         let total = pending.candidates.len() + pending.with_baseline as usize;
         if costs.len() != count * width || count > total {
-            return Err(shape_error("costs", format!("(C, T+1) with C <= {total}, T+1 = {width}"), format!("{} values for C = {count}", costs.len())));
+            return Err(shape_error(
+                "costs",
+                format!("(C, T+1) with C <= {total}, T+1 = {width}"),
+                format!("{} values for C = {count}", costs.len()),
+            ));
         }
         check_finite("costs", costs)?;
         if count == total {
@@ -467,26 +532,47 @@ impl Learner {
         })
     }
 
-    fn check_evaluation(&self, pending: &Pending, costs: &[f64], count: usize, rollouts: Option<(&[f64], &[f64])>) -> Result<()> {
+    fn check_evaluation(
+        &self,
+        pending: &Pending,
+        costs: &[f64],
+        count: usize,
+        rollouts: Option<(&[f64], &[f64])>,
+    ) -> Result<()> {
         let width = self.config.horizon + 1;
         let total = pending.candidates.len() + pending.with_baseline as usize;
         let needed = 1 + pending.with_baseline as usize;
         if count < needed.min(total) || count > total || costs.len() != count * width {
             let expected = format!("(C, T+1) with {needed} <= C <= {total}, T+1 = {width}");
-            return Err(shape_error("costs", expected, format!("{} values for C = {count}", costs.len())));
+            return Err(shape_error(
+                "costs",
+                expected,
+                format!("{} values for C = {count}", costs.len()),
+            ));
         }
         check_finite("costs", costs)?;
         if let Some(task) = self.config.task_model() {
             let Some((states, points)) = rollouts else {
-                return Err(invalid("states", "cost_model='task' needs the evaluated rollouts' states and tool points"));
+                return Err(invalid(
+                    "states",
+                    "cost_model='task' needs the evaluated rollouts' states and tool points",
+                ));
             };
             let n = self.state_dim();
             if states.len() != count * width * n {
-                return Err(shape_error("states", format!("(C, T+1, n) = ({count}, {width}, {n})"), format!("{} values", states.len())));
+                return Err(shape_error(
+                    "states",
+                    format!("(C, T+1, n) = ({count}, {width}, {n})"),
+                    format!("{} values", states.len()),
+                ));
             }
             if points.len() != count * width * task.targets.len() {
                 let p = task.targets.len() / 3;
-                return Err(shape_error("tool_points", format!("(C, T+1, P, 3) = ({count}, {width}, {p}, 3)"), format!("{} values", points.len())));
+                return Err(shape_error(
+                    "tool_points",
+                    format!("(C, T+1, P, 3) = ({count}, {width}, {p}, 3)"),
+                    format!("{} values", points.len()),
+                ));
             }
             check_finite("states", states)?;
             check_finite("tool_points", points)?;
@@ -597,20 +683,31 @@ impl Learner {
         let check_controller = |name: &str, c: &LinearGaussian| {
             let got = (c.horizon(), c.action_dim(), c.state_dim());
             if got != shape {
-                return Err(shape_error(name, format!("(T, m, n) = {shape:?} like the configuration"), format!("{got:?}")));
+                return Err(shape_error(
+                    name,
+                    format!("(T, m, n) = {shape:?} like the configuration"),
+                    format!("{got:?}"),
+                ));
             }
             Ok(())
         };
         let check_model = |name: &str, model: &LocalModel| {
             let got = (model.horizon(), model.action_dim(), model.state_dim());
             if got != shape {
-                return Err(shape_error(name, format!("(T, m, n) = {shape:?} like the configuration"), format!("{got:?}")));
+                return Err(shape_error(
+                    name,
+                    format!("(T, m, n) = {shape:?} like the configuration"),
+                    format!("{got:?}"),
+                ));
             }
             Ok(())
         };
         check_controller("controller", &self.controller)?;
         if self.controller.envelope.is_some() {
-            return Err(invalid("controller", "the stored controller carries no envelope (the configuration does)"));
+            return Err(invalid(
+                "controller",
+                "the stored controller carries no envelope (the configuration does)",
+            ));
         }
         check_positive("epsilon", self.epsilon)?;
         if let Some(eta) = self.eta {
@@ -643,12 +740,18 @@ impl Learner {
             check_finite("pending.batch_cost", &[p.batch_cost])?;
             check_finite("pending.cost_r2", &p.cost_r2)?;
             if !p.with_baseline && self.baseline_cost.is_none() {
-                return Err(invalid("pending", "candidates without a baseline need a known baseline_cost"));
+                return Err(invalid(
+                    "pending",
+                    "candidates without a baseline need a known baseline_cost",
+                ));
             }
         }
         match (&self.reference, config.task_model()) {
             (Some(r), Some(task)) => r.validate(config, task),
-            (Some(_), None) => Err(invalid("reference", "only the 'task' cost model keeps a reference rollout")),
+            (Some(_), None) => Err(invalid(
+                "reference",
+                "only the 'task' cost model keeps a reference rollout",
+            )),
             (None, _) => Ok(()),
         }
     }
@@ -673,7 +776,11 @@ impl Serialize for Fields<'_> {
 
 impl Serialize for Learner {
     fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
-        Versioned { version: STATE_VERSION, learner: Fields(self) }.serialize(s)
+        Versioned {
+            version: STATE_VERSION,
+            learner: Fields(self),
+        }
+        .serialize(s)
     }
 }
 
@@ -711,9 +818,18 @@ mod tests {
     use crate::envelope::{EnvelopeMode, SafetyEnvelope};
 
     /// `K x + k + A eps` for every sample of a batch starting at `x`, `(N, m)`; used by tests.
-    fn rollout_kinematic(learner: &mut Learner, target: &DVector<f64>, count: usize, noise: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    fn rollout_kinematic(
+        learner: &mut Learner,
+        target: &DVector<f64>,
+        count: usize,
+        noise: bool,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let (horizon, n) = (learner.config.horizon, learner.state_dim());
-        let eps = if noise { learner.sample_noise(count) } else { vec![0.0; count * horizon * n] };
+        let eps = if noise {
+            learner.sample_noise(count)
+        } else {
+            vec![0.0; count * horizon * n]
+        };
         let ctrl = &learner.controller;
         let mut states = Vec::new();
         let mut actions = Vec::new();
@@ -724,7 +840,12 @@ mod tests {
             costs.push((&x - target).norm_squared());
             for t in 0..horizon {
                 let mut u = vec![0.0; n];
-                ctrl.act_into(t, x.as_slice(), Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]), &mut u);
+                ctrl.act_into(
+                    t,
+                    x.as_slice(),
+                    Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]),
+                    &mut u,
+                );
                 actions.extend(&u);
                 x = DVector::from_vec(u); // x_{t+1} = u_t
                 states.extend(x.iter());
@@ -789,8 +910,52 @@ mod tests {
     fn every_rule_converges_on_a_kinematic_quadratic() {
         for rule in [StepRule::Paper, StepRule::Gps, StepRule::LineSearch] {
             let (learner, distance) = run(rule, 8);
-            assert!(distance < 1e-2, "{rule:?}: distance {distance} after {} iterations", learner.iteration);
+            assert!(
+                distance < 1e-2,
+                "{rule:?}: distance {distance} after {} iterations",
+                learner.iteration
+            );
         }
+    }
+
+    #[test]
+    fn state_round_trips_exactly_for_every_rule() {
+        for rule in [StepRule::Paper, StepRule::Gps, StepRule::LineSearch] {
+            let (mut learner, _) = run(rule, 3);
+            let restored = Learner::from_json(&learner.to_json()).unwrap();
+            assert_eq!(restored, learner, "{rule:?}");
+            // Mid-iteration (candidates pending) too, and it continues identically.
+            let target = DVector::from_vec(vec![3.0, -2.0]);
+            let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+            let batch = Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap();
+            learner.tell(&batch, None).unwrap();
+            let mut restored = Learner::from_json(&learner.to_json()).unwrap();
+            assert_eq!(restored, learner);
+            assert_eq!(restored.sample_noise(3), learner.sample_noise(3));
+        }
+    }
+
+    #[test]
+    fn a_state_read_back_is_checked() {
+        let (learner, _) = run(StepRule::LineSearch, 2);
+        let json: serde_json::Value = serde_json::from_str(&learner.to_json()).unwrap();
+        assert_eq!(json["version"], STATE_VERSION);
+        let broken = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut doc = json.clone();
+            edit(&mut doc);
+            Learner::from_json(&doc.to_string()).unwrap_err().to_string()
+        };
+        assert!(broken(&|d| d["version"] = 9.into()).contains("version 9 is not supported"));
+        assert!(broken(&|d| d["epsilon"] = (-5.0).into()).contains("epsilon"));
+        assert!(broken(&|d| d["config"]["horizon"] = 2.into()).contains("controller"));
+        assert!(broken(&|d| d["config"]["cov_ini"] = 0.0.into()).contains("cov_ini"));
+        assert!(broken(&|d| d["controller"]["log_det_cov"][0] = 3.0.into()).contains("disagrees"));
+        assert!(broken(&|d| d["surprise"] = 1.into()).contains("unknown field"));
+        assert!(broken(&|d| {
+            d.as_object_mut().unwrap().remove("controller");
+        })
+        .contains("missing field"));
+        assert!(Learner::from_json("[1, 2]").unwrap_err().to_string().starts_with("state:"));
     }
 
     #[test]
@@ -803,12 +968,23 @@ mod tests {
     #[test]
     fn protocol_misuse_is_an_error() {
         let mut learner = Learner::new(config(StepRule::LineSearch)).unwrap();
-        assert!(matches!(learner.evaluate(&[0.0, 0.0], 1, None), Err(CoreError::Protocol { .. })));
+        assert!(matches!(
+            learner.evaluate(&[0.0, 0.0], 1, None),
+            Err(CoreError::Protocol { .. })
+        ));
     }
 
     #[test]
     fn handed_out_controllers_carry_the_envelope() {
-        let envelope = SafetyEnvelope::new(vec![-1.0; 2], vec![1.0; 2], Some(vec![0.5; 2]), None, None, EnvelopeMode::Clip).unwrap();
+        let envelope = SafetyEnvelope::new(
+            vec![-1.0; 2],
+            vec![1.0; 2],
+            Some(vec![0.5; 2]),
+            None,
+            None,
+            EnvelopeMode::Clip,
+        )
+        .unwrap();
         let mut cfg = config(StepRule::LineSearch);
         cfg.envelope = Some(envelope.clone());
         let mut learner = Learner::new(cfg).unwrap();
@@ -816,11 +992,17 @@ mod tests {
         assert!(learner.controller.envelope.is_none());
         let target = DVector::from_vec(vec![3.0, -2.0]);
         let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
-        learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+        learner
+            .tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None)
+            .unwrap();
         assert!(!learner.candidates().is_empty());
-        assert!(learner.candidates().iter().all(|c| c.envelope.as_ref() == Some(&envelope)));
+        assert!(learner
+            .candidates()
+            .iter()
+            .all(|c| c.envelope.as_ref() == Some(&envelope)));
         let mut wrong = config(StepRule::LineSearch);
-        wrong.envelope = Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, EnvelopeMode::Clip).unwrap());
+        wrong.envelope =
+            Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, EnvelopeMode::Clip).unwrap());
         assert!(matches!(Learner::new(wrong), Err(CoreError::Invalid { .. })));
     }
 }

@@ -33,19 +33,32 @@ fn broadcast_vectors(args: &[(&str, Option<&Bound<'_, PyAny>>)]) -> PyResult<Vec
             0 => {}
             1 => match dim {
                 Some((m, first)) if m != view.len() => {
-                    return Err(value_error(format!("{name}: expected a number or (m,) = ({m},) like {first}, got ({},)", view.len())));
+                    return Err(value_error(format!(
+                        "{name}: expected a number or (m,) = ({m},) like {first}, got ({},)",
+                        view.len()
+                    )));
                 }
                 Some(_) => {}
                 None => dim = Some((view.len(), name)),
             },
-            _ => return Err(value_error(format!("{name}: expected a number or (m,), got {}", format_shape(view.shape())))),
+            _ => {
+                return Err(value_error(format!(
+                    "{name}: expected a number or (m,), got {}",
+                    format_shape(view.shape())
+                )))
+            }
         }
         values.push(Some(view.iter().copied().collect::<Vec<f64>>()));
     }
     let Some((m, _)) = dim else {
-        return Err(value_error("low/high: expected at least one of the limits as an (m,) array to give m (numbers broadcast to it)"));
+        return Err(value_error(
+            "low/high: expected at least one of the limits as an (m,) array to give m (numbers broadcast to it)",
+        ));
     };
-    Ok(values.into_iter().map(|v| v.map(|v| if v.len() == 1 && m != 1 { vec![v[0]; m] } else { v })).collect())
+    Ok(values
+        .into_iter()
+        .map(|v| v.map(|v| if v.len() == 1 && m != 1 { vec![v[0]; m] } else { v }))
+        .collect())
 }
 
 fn optional_vector<'py>(py: Python<'py>, v: Option<&[f64]>) -> Option<Bound<'py, PyAny>> {
@@ -89,12 +102,20 @@ impl PySafetyEnvelope {
         mode: &str,
     ) -> PyResult<Self> {
         let mode = EnvelopeMode::parse(mode)?;
-        let args = [("low", Some(low)), ("high", Some(high)), ("max_step", max_step), ("center", center), ("max_distance", max_distance)];
+        let args = [
+            ("low", Some(low)),
+            ("high", Some(high)),
+            ("max_step", max_step),
+            ("center", center),
+            ("max_distance", max_distance),
+        ];
         let mut v = broadcast_vectors(&args)?.into_iter();
         let mut next = || v.next().expect("one value per argument");
         let (low, high) = (next().expect("given"), next().expect("given"));
         let (max_step, center, max_distance) = (next(), next(), next());
-        Ok(Self { inner: SafetyEnvelope::new(low, high, max_step, center, max_distance, mode)? })
+        Ok(Self {
+            inner: SafetyEnvelope::new(low, high, max_step, center, max_distance, mode)?,
+        })
     }
 
     /// Lower joint limits (m,), margin included.
@@ -150,10 +171,19 @@ impl PySafetyEnvelope {
 
     /// Whether the commands u lie in the envelope at the current joints x (same shape, (m,)
     /// or (B, m)): a bool, or a (B,) bool array.
-    fn contains<'py>(&self, py: Python<'py>, u: &Bound<'py, PyAny>, x: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    fn contains<'py>(
+        &self,
+        py: Python<'py>,
+        u: &Bound<'py, PyAny>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let (u, x, batch) = self.commands(u, x)?;
         let m = self.inner.dim();
-        let inside = u.chunks(m).zip(x.chunks(m)).map(|(ub, xb)| self.inner.contains(ub, xb)).collect::<crate::Result<Vec<bool>>>();
+        let inside = u
+            .chunks(m)
+            .zip(x.chunks(m))
+            .map(|(ub, xb)| self.inner.contains(ub, xb))
+            .collect::<crate::Result<Vec<bool>>>();
         let inside = inside?;
         match batch {
             None => Ok(PyBool::new(py, inside[0]).to_owned().into_any()),
@@ -176,7 +206,12 @@ impl PySafetyEnvelope {
     }
 
     fn __repr__(&self) -> String {
-        let list = |v: &[f64]| format!("[{}]", v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", "));
+        let list = |v: &[f64]| {
+            format!(
+                "[{}]",
+                v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")
+            )
+        };
         let optional = |v: Option<&[f64]>| v.map_or("None".to_string(), list);
         let e = &self.inner;
         format!(
@@ -191,7 +226,8 @@ impl PySafetyEnvelope {
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other.cast::<PySafetyEnvelope>().is_ok_and(|o| o.get().inner == self.inner)
+        other
+            .cast::<PySafetyEnvelope>()
+            .is_ok_and(|o| o.get().inner == self.inner)
     }
 }
-

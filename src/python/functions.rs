@@ -36,16 +36,28 @@ pub(crate) fn fit(
     let batch = OwnedBatch::extract(states, actions, costs, None)?;
     let fitted = if cost_model == CostModel::Task {
         let (samples, horizon, n, _) = batch.sizes;
-        let targets = targets.ok_or_else(|| value_error("targets: cost_model='task' needs the target points (P, 3)"))?;
+        let targets =
+            targets.ok_or_else(|| value_error("targets: cost_model='task' needs the target points (P, 3)"))?;
         let targets = points_arg("targets", targets, &["P", "3"], &[None, Some(3)])?;
         let n_points = targets.len() / 3;
-        let tool_points = tool_points.ok_or_else(|| value_error("tool_points: cost_model='task' needs (N, T+1, P, 3)"))?;
-        let points = points_arg("tool_points", tool_points, &["N", "T+1", "P", "3"], &[Some(samples), Some(horizon + 1), Some(n_points), Some(3)])?;
+        let tool_points =
+            tool_points.ok_or_else(|| value_error("tool_points: cost_model='task' needs (N, T+1, P, 3)"))?;
+        let points = points_arg(
+            "tool_points",
+            tool_points,
+            &["N", "T+1", "P", "3"],
+            &[Some(samples), Some(horizon + 1), Some(n_points), Some(3)],
+        )?;
         let reference = match (reference_states, reference_points) {
             (None, None) => None,
             (Some(rs), Some(rp)) => Some((
                 points_arg("reference_states", rs, &["T+1", "n"], &[Some(horizon + 1), Some(n)])?,
-                points_arg("reference_points", rp, &["T+1", "P", "3"], &[Some(horizon + 1), Some(n_points), Some(3)])?,
+                points_arg(
+                    "reference_points",
+                    rp,
+                    &["T+1", "P", "3"],
+                    &[Some(horizon + 1), Some(n_points), Some(3)],
+                )?,
             )),
             _ => return Err(value_error("reference_states/reference_points: give both or neither")),
         };
@@ -62,32 +74,55 @@ pub(crate) fn fit(
     } else {
         detach(py, || crate::regression::fit(&batch.view()?, cost_model, ridge, psd))?
     };
-    Ok(PyLocalModel { inner: fitted.model, cost_r2: Some(fitted.cost_r2), cost_rmse: Some(fitted.cost_rmse) })
+    Ok(PyLocalModel {
+        inner: fitted.model,
+        cost_r2: Some(fitted.cost_r2),
+        cost_rmse: Some(fitted.cost_rmse),
+    })
 }
 
 /// The KL-regularised backward pass at a given eta.
 #[pyfunction]
-pub(crate) fn backward(py: Python<'_>, model: &PyLocalModel, prev: &PyLinearGaussian, eta: f64) -> PyResult<PyLinearGaussian> {
+pub(crate) fn backward(
+    py: Python<'_>,
+    model: &PyLocalModel,
+    prev: &PyLinearGaussian,
+    eta: f64,
+) -> PyResult<PyLinearGaussian> {
     let inner = detach(py, || crate::lqr::backward(&model.inner, &prev.inner, eta))?;
     Ok(PyLinearGaussian { inner })
 }
 
 /// KL(p_new(tau) || p_old(tau)) under the model's dynamics.
 #[pyfunction]
-pub(crate) fn kl_divergence(py: Python<'_>, new: &PyLinearGaussian, prev: &PyLinearGaussian, model: &PyLocalModel) -> PyResult<f64> {
+pub(crate) fn kl_divergence(
+    py: Python<'_>,
+    new: &PyLinearGaussian,
+    prev: &PyLinearGaussian,
+    model: &PyLocalModel,
+) -> PyResult<f64> {
     detach(py, || crate::kl::kl_divergence(&new.inner, &prev.inner, &model.inner))
 }
 
 /// The KL-bounded update: (controller, eta, kl).
 #[pyfunction]
-pub(crate) fn solve_eta(py: Python<'_>, model: &PyLocalModel, prev: &PyLinearGaussian, epsilon: f64) -> PyResult<(PyLinearGaussian, f64, f64)> {
+pub(crate) fn solve_eta(
+    py: Python<'_>,
+    model: &PyLocalModel,
+    prev: &PyLinearGaussian,
+    epsilon: f64,
+) -> PyResult<(PyLinearGaussian, f64, f64)> {
     let sol = detach(py, || crate::eta::solve_eta(&model.inner, &prev.inner, epsilon))?;
     Ok((PyLinearGaussian { inner: sol.controller }, sol.eta, sol.kl))
 }
 
 /// State marginals under the model: means (T+1, n), covariances (T+1, n, n).
 #[pyfunction]
-pub(crate) fn state_marginals<'py>(py: Python<'py>, model: &PyLocalModel, controller: &PyLinearGaussian) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+pub(crate) fn state_marginals<'py>(
+    py: Python<'py>,
+    model: &PyLocalModel,
+    controller: &PyLinearGaussian,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
     let marginals = detach(py, || crate::kl::state_marginals(&model.inner, &controller.inner))?;
     let (means, covs): (Vec<_>, Vec<_>) = marginals.into_iter().unzip();
     Ok((stack_vectors(py, &means), stack_matrices(py, &covs)))
@@ -103,18 +138,27 @@ pub(crate) fn expected_cost(py: Python<'_>, model: &PyLocalModel, controller: &P
 // Defaults: DEFAULT_V and DEFAULT_ALPHA, written out so that Python shows them.
 #[pyfunction]
 #[pyo3(signature = (d, v = 0.1, alpha = 1e-7))]
-pub(crate) fn distance_cost<'py>(py: Python<'py>, d: &Bound<'py, PyAny>, v: f64, alpha: f64) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn distance_cost<'py>(
+    py: Python<'py>,
+    d: &Bound<'py, PyAny>,
+    v: f64,
+    alpha: f64,
+) -> PyResult<Bound<'py, PyAny>> {
     if !(v.is_finite() && v >= 0.0) {
         return Err(value_error(format!("v: expected a finite number >= 0, got {v}")));
     }
     if !(alpha.is_finite() && alpha > 0.0) {
-        return Err(value_error(format!("alpha: expected a positive finite number, got {alpha}")));
+        return Err(value_error(format!(
+            "alpha: expected a positive finite number, got {alpha}"
+        )));
     }
     let arr = as_array("d", d)?;
     let view = arr.as_array();
     if view.iter().any(|x| !x.is_finite() || *x < 0.0) {
         return Err(value_error("d: expected finite distances >= 0"));
     }
-    Ok(view.mapv(|x| crate::distance_cost(x, v, alpha)).into_pyarray(py).into_any())
+    Ok(view
+        .mapv(|x| crate::distance_cost(x, v, alpha))
+        .into_pyarray(py)
+        .into_any())
 }
-

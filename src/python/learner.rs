@@ -7,8 +7,8 @@ use pyo3::types::{PyDict, PyTuple};
 
 use super::controller::PyLinearGaussian;
 use super::convert::{
-    as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, shaped_array, vector_arg, vector_array,
-    OwnedBatch,
+    as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, shaped_array, vector_arg,
+    vector_array, OwnedBatch,
 };
 use super::envelope::PySafetyEnvelope;
 use super::errors::detach;
@@ -101,7 +101,10 @@ impl PyUpdate {
 
     /// The fields as a dict (for pandas).
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py_json(py, &serde_json::to_string(&self.inner).expect("an update is plain values"))
+        py_json(
+            py,
+            &serde_json::to_string(&self.inner).expect("an update is plain values"),
+        )
     }
 
     fn __repr__(&self) -> String {
@@ -182,7 +185,12 @@ impl PyLearner {
         config.score = Score::parse(score)?;
         if let Some(t) = targets {
             let targets = points_arg("targets", t, &["P", "3"], &[None, Some(3)])?;
-            config.task = Some(TaskConfig { v, alpha, exploration_distance, ..TaskConfig::new(targets) });
+            config.task = Some(TaskConfig {
+                v,
+                alpha,
+                exploration_distance,
+                ..TaskConfig::new(targets)
+            });
         }
         if let Some(b) = bounds {
             config.bounds = Some(bounds_arg(b, config.u0.len())?);
@@ -195,13 +203,17 @@ impl PyLearner {
             Some(s) => count_arg("seed", s, 0)? as u64,
             None => random_seed(),
         };
-        Ok(Self { inner: Learner::new(config)? })
+        Ok(Self {
+            inner: Learner::new(config)?,
+        })
     }
 
     /// The controller to sample the next batch from (carrying the envelope, if any).
     #[getter]
     fn controller(&self) -> PyLinearGaussian {
-        PyLinearGaussian { inner: self.inner.rollout_controller() }
+        PyLinearGaussian {
+            inner: self.inner.rollout_controller(),
+        }
     }
     /// The safety envelope every controller handed out carries, or None.
     #[getter]
@@ -212,7 +224,11 @@ impl PyLearner {
     /// when the learner expects a batch.
     #[getter]
     fn candidates(&self) -> Vec<PyLinearGaussian> {
-        self.inner.candidates().into_iter().map(|inner| PyLinearGaussian { inner }).collect()
+        self.inner
+            .candidates()
+            .into_iter()
+            .map(|inner| PyLinearGaussian { inner })
+            .collect()
     }
     #[getter]
     fn epsilon(&self) -> f64 {
@@ -281,7 +297,11 @@ impl PyLearner {
     /// Target points (P, 3) of the "task" model, or None.
     #[getter]
     fn targets<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
-        self.config().task.as_ref().map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3])).transpose()
+        self.config()
+            .task
+            .as_ref()
+            .map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3]))
+            .transpose()
     }
     /// Action bounds as an (m, 2) array of [low, high] rows, or None; settable.
     #[getter]
@@ -394,7 +414,12 @@ impl PyLearner {
         let rollouts = match (states, tool_points, self.task_points()) {
             (Some(s), Some(p), Some(n_points)) => Some((
                 points_arg("states", s, &["C", "T+1", "n"], &[Some(count), Some(width), Some(n)])?,
-                points_arg("tool_points", p, &["C", "T+1", "P", "3"], &[Some(count), Some(width), Some(n_points), Some(3)])?,
+                points_arg(
+                    "tool_points",
+                    p,
+                    &["C", "T+1", "P", "3"],
+                    &[Some(count), Some(width), Some(n_points), Some(3)],
+                )?,
             )),
             _ => None,
         };
@@ -423,7 +448,9 @@ impl PyLearner {
     /// (states (T+1, n), tool points (T+1, P, 3)), or None.
     #[getter]
     fn reference<'py>(&self, py: Python<'py>) -> PyResult<Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>> {
-        let (Some(r), Some(p)) = (self.inner.reference(), self.task_points()) else { return Ok(None) };
+        let (Some(r), Some(p)) = (self.inner.reference(), self.task_points()) else {
+            return Ok(None);
+        };
         let width = self.config().horizon + 1;
         Ok(Some((
             shaped_array(py, r.states.clone(), &[width, self.inner.state_dim()])?,

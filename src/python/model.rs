@@ -5,7 +5,10 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 use serde::Serialize;
 
-use super::convert::{as_array, check_shape, format_shape, from_state, matrices, matrix_array, stack_matrices, stack_vectors, vector_array};
+use super::convert::{
+    as_array, check_shape, format_shape, from_state, matrices, matrix_array, stack_matrices, stack_vectors,
+    vector_array,
+};
 use super::errors::value_error;
 use crate::model::LocalModel;
 
@@ -91,7 +94,11 @@ impl PyLocalModel {
         x0_cov: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {
         let inner = local_model_from_arrays(F, f, dyn_cov, cost_zz, cost_z, final_xx, final_x, x0_mean, x0_cov)?;
-        Ok(Self { inner, cost_r2: None, cost_rmse: None })
+        Ok(Self {
+            inner,
+            cost_r2: None,
+            cost_rmse: None,
+        })
     }
 
     /// Dynamics matrices F, (T, n, n+m).
@@ -163,7 +170,11 @@ impl PyLocalModel {
         let py = slf.py();
         let rebuild = py.import("ilqg_rs._core")?.getattr("_rebuild_local_model")?;
         let me = slf.get();
-        let stored = StoredModel { model: &me.inner, cost_r2: &me.cost_r2, cost_rmse: &me.cost_rmse };
+        let stored = StoredModel {
+            model: &me.inner,
+            cost_r2: &me.cost_r2,
+            cost_rmse: &me.cost_rmse,
+        };
         let state = serde_json::to_string(&stored).expect("a model is plain numbers");
         PyTuple::new(py, [rebuild, PyTuple::new(py, [state])?.into_any()])
     }
@@ -181,7 +192,6 @@ impl PyLocalModel {
         other.cast::<PyLocalModel>().is_ok_and(|o| o.get().inner == self.inner)
     }
 }
-
 
 /// A pickled model: the model's fields and its fit quality, side by side.
 #[derive(Serialize)]
@@ -202,6 +212,11 @@ pub(crate) fn _rebuild_local_model(state: &Bound<'_, PyAny>) -> PyResult<PyLocal
         serde_json::from_value(value).map_err(|e| value_error(format!("state: {key}: {e}")))
     };
     let (cost_r2, cost_rmse) = (quality("cost_r2")?, quality("cost_rmse")?);
-    let inner = serde_json::from_value(serde_json::Value::Object(fields)).map_err(|e| value_error(format!("state: {e}")))?;
-    Ok(PyLocalModel { inner, cost_r2, cost_rmse })
+    let inner =
+        serde_json::from_value(serde_json::Value::Object(fields)).map_err(|e| value_error(format!("state: {e}")))?;
+    Ok(PyLocalModel {
+        inner,
+        cost_r2,
+        cost_rmse,
+    })
 }
