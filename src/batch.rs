@@ -43,15 +43,7 @@ impl<'a> Batch<'a> {
         for (name, values) in [("states", states), ("actions", actions), ("costs", costs)] {
             check_finite(name, values)?;
         }
-        Ok(Self {
-            n_samples,
-            horizon,
-            state_dim,
-            action_dim,
-            states,
-            actions,
-            costs,
-        })
+        Ok(Self { n_samples, horizon, state_dim, action_dim, states, actions, costs })
     }
 
     pub fn state(&self, sample: usize, t: usize) -> &'a [f64] {

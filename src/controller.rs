@@ -78,11 +78,7 @@ impl LinearGaussian {
         }
         let (m, n) = gains[0].shape();
         if m == 0 || n == 0 {
-            return Err(shape_error(
-                "K",
-                "(T, m, n) with m, n >= 1".into(),
-                format!("(T, {m}, {n})"),
-            ));
+            return Err(shape_error("K", "(T, m, n) with m, n >= 1".into(), format!("(T, {m}, {n})")));
         }
         if offsets.len() != horizon || cov.len() != horizon {
             return Err(shape_error(
@@ -111,15 +107,7 @@ impl LinearGaussian {
             precision.push(symmetrize(chol.inverse()));
             sqrt_cov.push(l);
         }
-        Ok(Self {
-            gains,
-            offsets,
-            cov,
-            sqrt_cov,
-            precision,
-            log_det_cov,
-            envelope: None,
-        })
+        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
     }
 
     /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
@@ -147,15 +135,7 @@ impl LinearGaussian {
             precision.push(q_uu);
             sqrt_cov.push(a);
         }
-        Self {
-            gains,
-            offsets,
-            cov,
-            sqrt_cov,
-            precision,
-            log_det_cov,
-            envelope: None,
-        }
+        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
     }
 
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
@@ -188,11 +168,7 @@ impl LinearGaussian {
             ("log_det_cov", log_det_cov.len()),
         ] {
             if len != horizon {
-                return Err(shape_error(
-                    name,
-                    format!("T = {horizon} steps like K"),
-                    format!("{len} steps"),
-                ));
+                return Err(shape_error(name, format!("T = {horizon} steps like K"), format!("{len} steps")));
             }
         }
         check_finite("log_det_cov", &log_det_cov)?;
@@ -218,15 +194,7 @@ impl LinearGaussian {
                 return Err(invalid_factor(t));
             }
         }
-        Ok(Self {
-            gains,
-            offsets,
-            cov,
-            sqrt_cov,
-            precision,
-            log_det_cov,
-            envelope: None,
-        })
+        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
     }
 
     /// The initial controller of the method: `K_t = 0`, `k_t = u0`, `S_t = cov_ini * I`.
@@ -235,10 +203,7 @@ impl LinearGaussian {
     /// `Invalid` when `cov_ini` is not positive and finite, `NonFinite` for `u0`.
     pub fn initial(horizon: usize, state_dim: usize, u0: &DVector<f64>, cov_ini: f64) -> Result<Self> {
         if !(cov_ini.is_finite() && cov_ini > 0.0) {
-            return Err(crate::error::invalid(
-                "cov_ini",
-                format!("expected a positive finite number, got {cov_ini}"),
-            ));
+            return Err(crate::error::invalid("cov_ini", format!("expected a positive finite number, got {cov_ini}")));
         }
         let m = u0.len();
         Self::new(
@@ -275,10 +240,7 @@ impl LinearGaussian {
                 ));
             }
         }
-        Ok(Self {
-            envelope,
-            ..self.clone()
-        })
+        Ok(Self { envelope, ..self.clone() })
     }
 
     /// The action at step `t` for the state `x` `(n,)` into `out` `(m,)`: `K_t x + k_t + A_t ε`
@@ -343,10 +305,7 @@ mod tests {
             Err(CoreError::BadCovariance { .. })
         ));
         let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
-        assert!(matches!(
-            LinearGaussian::new(gains, offsets, vec![nan]),
-            Err(CoreError::NonFinite { .. })
-        ));
+        assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
     }
 
     #[test]

@@ -167,12 +167,7 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
     let (a_chunks, b_chunks) = (a.chunks_exact(4), b.chunks_exact(4));
-    let tail: f64 = a_chunks
-        .remainder()
-        .iter()
-        .zip(b_chunks.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
+    let tail: f64 = a_chunks.remainder().iter().zip(b_chunks.remainder()).map(|(x, y)| x * y).sum();
     let mut acc = [0.0f64; 4];
     for (x, y) in a_chunks.zip(b_chunks) {
         let x: &[f64; 4] = x.try_into().expect("chunks of 4");
@@ -205,11 +200,7 @@ mod tests {
 
     #[test]
     fn triangular_solves_match_nalgebra() {
-        let a = DMatrix::from_fn(
-            4,
-            4,
-            |i, j| if i == j { 5.0 } else { 1.0 / (1.0 + i as f64 + j as f64) },
-        );
+        let a = DMatrix::from_fn(4, 4, |i, j| if i == j { 5.0 } else { 1.0 / (1.0 + i as f64 + j as f64) });
         let chol = a.clone().cholesky().unwrap();
         let l = chol.l();
         let mut b = DMatrix::from_fn(4, 2, |i, j| i as f64 - j as f64);

@@ -99,59 +99,32 @@ impl SafetyEnvelope {
         if m == 0 {
             return Err(shape_error("low", "(m,) with m >= 1".into(), "(0,)".into()));
         }
-        let optional = [
-            ("max_step", &max_step),
-            ("center", &center),
-            ("max_distance", &max_distance),
-        ];
+        let optional = [("max_step", &max_step), ("center", &center), ("max_distance", &max_distance)];
         let given = optional.iter().filter_map(|(name, v)| v.as_ref().map(|v| (*name, v)));
-        for (name, values) in std::iter::once(("low", &low))
-            .chain(std::iter::once(("high", &high)))
-            .chain(given)
-        {
+        for (name, values) in std::iter::once(("low", &low)).chain(std::iter::once(("high", &high))).chain(given) {
             if values.len() != m {
-                return Err(shape_error(
-                    name,
-                    format!("(m,) = ({m},) like low"),
-                    format!("({},)", values.len()),
-                ));
+                return Err(shape_error(name, format!("(m,) = ({m},) like low"), format!("({},)", values.len())));
             }
             check_finite(name, values)?;
         }
         if let Some(i) = (0..m).find(|&i| low[i] >= high[i]) {
             return Err(invalid(
                 "low",
-                format!(
-                    "expected low < high, got low[{i}] = {} >= high[{i}] = {}",
-                    low[i], high[i]
-                ),
+                format!("expected low < high, got low[{i}] = {} >= high[{i}] = {}", low[i], high[i]),
             ));
         }
         for (name, values) in [("max_step", &max_step), ("max_distance", &max_distance)] {
             if let Some(i) = values.as_ref().and_then(|v| v.iter().position(|&d| d < 0.0)) {
                 return Err(invalid(
                     name,
-                    format!(
-                        "expected values >= 0, got {name}[{i}] = {}",
-                        values.as_ref().unwrap()[i]
-                    ),
+                    format!("expected values >= 0, got {name}[{i}] = {}", values.as_ref().unwrap()[i]),
                 ));
             }
         }
         if center.is_some() != max_distance.is_some() {
-            return Err(invalid(
-                "center",
-                "center and max_distance go together: give both or neither",
-            ));
+            return Err(invalid("center", "center and max_distance go together: give both or neither"));
         }
-        Ok(Self {
-            low,
-            high,
-            max_step,
-            center,
-            max_distance,
-            mode,
-        })
+        Ok(Self { low, high, max_step, center, max_distance, mode })
     }
 
     /// m, the number of joints.
@@ -225,19 +198,12 @@ impl SafetyEnvelope {
     pub fn apply(&self, u: &mut [f64], x: &[f64]) -> Result<bool> {
         let boxes = self.checked_boxes(u, x)?;
         let violation = |refuse_outside: bool| {
-            boxes
-                .iter()
-                .enumerate()
-                .find(|&(i, &(lo, hi))| lo > hi || (refuse_outside && !(lo <= u[i] && u[i] <= hi)))
+            boxes.iter().enumerate().find(|&(i, &(lo, hi))| lo > hi || (refuse_outside && !(lo <= u[i] && u[i] <= hi)))
         };
         // First empty boxes (an error in any mode), then, when refusing, commands outside.
         for refuse_outside in [false, self.mode == EnvelopeMode::Refuse] {
             if let Some((joint, &allowed)) = violation(refuse_outside) {
-                return Err(CoreError::Envelope {
-                    joint,
-                    value: u[joint],
-                    allowed,
-                });
+                return Err(CoreError::Envelope { joint, value: u[joint], allowed });
             }
         }
         if self.mode == EnvelopeMode::Refuse {
@@ -303,15 +269,9 @@ mod tests {
         let mut u = [3.0];
         step.apply(&mut u, &[2.0]).unwrap();
         assert_eq!(u, [2.5]);
-        let distance = SafetyEnvelope::new(
-            vec![-1e3],
-            vec![1e3],
-            None,
-            Some(vec![1.0]),
-            Some(vec![0.25]),
-            EnvelopeMode::Clip,
-        )
-        .unwrap();
+        let distance =
+            SafetyEnvelope::new(vec![-1e3], vec![1e3], None, Some(vec![1.0]), Some(vec![0.25]), EnvelopeMode::Clip)
+                .unwrap();
         let mut u = [0.0];
         distance.apply(&mut u, &[0.0]).unwrap();
         assert_eq!(u, [0.75]);
@@ -322,14 +282,7 @@ mod tests {
         let e = envelope(EnvelopeMode::Refuse);
         let mut u = [5.0, -20.0];
         let err = e.apply(&mut u, &[6.0, -9.0]).unwrap_err();
-        assert_eq!(
-            err,
-            CoreError::Envelope {
-                joint: 1,
-                value: -20.0,
-                allowed: (-10.0, -7.0)
-            }
-        );
+        assert_eq!(err, CoreError::Envelope { joint: 1, value: -20.0, allowed: (-10.0, -7.0) });
         assert_eq!(u, [5.0, -20.0]);
         let mut ok = [5.0, -8.0];
         assert!(!e.apply(&mut ok, &[6.0, -9.0]).unwrap());
@@ -341,20 +294,11 @@ mod tests {
             let e = envelope(mode);
             // x far above the limits: [.., 10] ∩ [48, 52] is empty.
             let mut u = [0.0, 0.0];
-            assert!(matches!(
-                e.apply(&mut u, &[50.0, 0.0]),
-                Err(CoreError::Envelope { joint: 0, .. })
-            ));
+            assert!(matches!(e.apply(&mut u, &[50.0, 0.0]), Err(CoreError::Envelope { joint: 0, .. })));
             assert_eq!(u, [0.0, 0.0]);
             assert!(!e.contains(&u, &[50.0, 0.0]).unwrap());
-            assert!(matches!(
-                e.apply(&mut [f64::NAN, 0.0], &[0.0, 0.0]),
-                Err(CoreError::NonFinite { .. })
-            ));
-            assert!(matches!(
-                e.apply(&mut [0.0, 0.0], &[0.0, f64::INFINITY]),
-                Err(CoreError::NonFinite { .. })
-            ));
+            assert!(matches!(e.apply(&mut [f64::NAN, 0.0], &[0.0, 0.0]), Err(CoreError::NonFinite { .. })));
+            assert!(matches!(e.apply(&mut [0.0, 0.0], &[0.0, f64::INFINITY]), Err(CoreError::NonFinite { .. })));
             assert!(matches!(e.apply(&mut [0.0], &[0.0, 0.0]), Err(CoreError::Shape { .. })));
         }
     }
@@ -369,15 +313,9 @@ mod tests {
         assert!(SafetyEnvelope::new(vec![0.0], vec![1.0], Some(vec![-1.0]), None, None, clip).is_err());
         assert!(SafetyEnvelope::new(vec![0.0], vec![1.0], None, None, Some(vec![1.0]), clip).is_err());
         assert!(SafetyEnvelope::new(vec![0.0], vec![1.0], None, Some(vec![0.5]), None, clip).is_err());
-        assert!(SafetyEnvelope::new(
-            vec![0.0],
-            vec![1.0],
-            Some(vec![0.0]),
-            Some(vec![0.5]),
-            Some(vec![0.0]),
-            clip
-        )
-        .is_ok());
+        assert!(
+            SafetyEnvelope::new(vec![0.0], vec![1.0], Some(vec![0.0]), Some(vec![0.5]), Some(vec![0.0]), clip).is_ok()
+        );
         assert!(EnvelopeMode::parse("warn").is_err());
     }
 

@@ -8,21 +8,13 @@ use std::fmt;
 #[derive(Debug, Clone, PartialEq)]
 pub enum CoreError {
     /// An array has the wrong shape: `"states: expected (N, T+1, n) = (40, 3, 7), got (40, 2, 7)"`.
-    Shape {
-        name: String,
-        expected: String,
-        got: String,
-    },
+    Shape { name: String, expected: String, got: String },
     /// An input contains NaN or Inf.
     NonFinite { name: String },
     /// An argument is out of its domain (negative ridge, unknown cost model, ...).
     Invalid { name: String, message: String },
     /// A covariance given as input is not symmetric or not positive (semi-)definite.
-    BadCovariance {
-        name: String,
-        step: Option<usize>,
-        message: String,
-    },
+    BadCovariance { name: String, step: Option<usize>, message: String },
     /// Fewer samples than the regression needs to be determined.
     TooFewSamples { what: String, needed: usize, got: usize },
     /// `Q_uu` of the backward pass is not positive definite at time step `step` for this `eta`.
@@ -32,11 +24,7 @@ pub enum CoreError {
     /// A command outside the safety envelope (refused), or joint `joint`'s allowed box
     /// `allowed = (lo, hi)` is empty (`lo > hi`: the arm is farther than `max_step` from the
     /// allowed range). `value` is the command for that joint, in the task's units.
-    Envelope {
-        joint: usize,
-        value: f64,
-        allowed: (f64, f64),
-    },
+    Envelope { joint: usize, value: f64, allowed: (f64, f64) },
     /// The learner was called out of order (e.g. `tell` while candidates await evaluation).
     Protocol { message: String },
 }
@@ -62,24 +50,13 @@ impl fmt::Display for CoreError {
                  increase eta or regularise the cost"
             ),
             CoreError::EtaSearch { message } => write!(f, "eta search failed: {message}"),
-            CoreError::Envelope {
-                joint,
-                value,
-                allowed: (lo, hi),
-            } if lo > hi => write!(
+            CoreError::Envelope { joint, value, allowed: (lo, hi) } if lo > hi => write!(
                 f,
                 "safety envelope: joint {joint}: no command is allowed (limits, max_step from the \
                  current joints and max_distance from the center leave [{lo}, {hi}], empty); got {value}"
             ),
-            CoreError::Envelope {
-                joint,
-                value,
-                allowed: (lo, hi),
-            } => {
-                write!(
-                    f,
-                    "safety envelope: joint {joint}: command {value} outside the allowed [{lo}, {hi}]"
-                )
+            CoreError::Envelope { joint, value, allowed: (lo, hi) } => {
+                write!(f, "safety envelope: joint {joint}: command {value} outside the allowed [{lo}, {hi}]")
             }
             CoreError::Protocol { message } => write!(f, "{message}"),
         }
@@ -92,16 +69,9 @@ pub type Result<T> = std::result::Result<T, CoreError>;
 
 /// Shorthand for a shape error.
 pub(crate) fn shape_error(name: &str, expected: String, got: String) -> CoreError {
-    CoreError::Shape {
-        name: name.to_string(),
-        expected,
-        got,
-    }
+    CoreError::Shape { name: name.to_string(), expected, got }
 }
 
 pub(crate) fn invalid(name: &str, message: impl Into<String>) -> CoreError {
-    CoreError::Invalid {
-        name: name.to_string(),
-        message: message.into(),
-    }
+    CoreError::Invalid { name: name.to_string(), message: message.into() }
 }

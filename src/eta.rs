@@ -95,20 +95,13 @@ pub fn solve_eta_with(
     epsilon: f64,
 ) -> Result<Solution> {
     if !(epsilon.is_finite() && epsilon > 0.0) {
-        return Err(crate::error::invalid(
-            "epsilon",
-            format!("expected a positive finite number, got {epsilon}"),
-        ));
+        return Err(crate::error::invalid("epsilon", format!("expected a positive finite number, got {epsilon}")));
     }
     let backward = |eta: f64| backward_with(model, kl_terms, eta);
     let (eta_pd, controller) = pd_boundary_with(model, kl_terms)?;
     let kl = kl_divergence(&controller, prev, model)?;
     if kl <= (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution {
-            controller,
-            eta: eta_pd,
-            kl,
-        });
+        return Ok(Solution { controller, eta: eta_pd, kl });
     }
     let top = backward(ETA_MAX)?;
     let kl_top = kl_divergence(&top, prev, model)?;
@@ -118,18 +111,10 @@ pub fn solve_eta_with(
         });
     }
     if kl_top > (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution {
-            controller: top,
-            eta: ETA_MAX,
-            kl: kl_top,
-        });
+        return Ok(Solution { controller: top, eta: ETA_MAX, kl: kl_top });
     }
     let (mut lo, mut hi) = (eta_pd, ETA_MAX);
-    let mut feasible = Solution {
-        controller: top,
-        eta: ETA_MAX,
-        kl: kl_top,
-    };
+    let mut feasible = Solution { controller: top, eta: ETA_MAX, kl: kl_top };
     for _ in 0..MAX_BISECTIONS {
         if hi / lo < 1.0 + 1e-9 {
             break;
@@ -184,11 +169,7 @@ mod tests {
         let prev = LinearGaussian::initial(1, 3, &DVector::zeros(3), 1.0).unwrap();
         for epsilon in [0.1, 1.0, 30.0] {
             let sol = solve_eta(&model, &prev, epsilon).unwrap();
-            assert!(
-                (sol.kl - epsilon).abs() <= 0.1 * epsilon,
-                "eps {epsilon}: kl {}",
-                sol.kl
-            );
+            assert!((sol.kl - epsilon).abs() <= 0.1 * epsilon, "eps {epsilon}: kl {}", sol.kl);
         }
     }
 

@@ -110,36 +110,17 @@ impl Propagation {
         let m = controller.action_dim();
         let f = model.dyn_matrix[t].as_slice();
         let (f_x, f_u) = f.split_at(n * n); // column-major: the first n columns are F_x
-        gemm(
-            n,
-            m,
-            n,
-            f_u,
-            controller.gains[t].as_slice(),
-            self.closed_loop.as_mut_slice(),
-        );
+        gemm(n, m, n, f_u, controller.gains[t].as_slice(), self.closed_loop.as_mut_slice());
         for (c, fx) in self.closed_loop.as_mut_slice().iter_mut().zip(f_x) {
             *c += fx;
         }
         mul_vec_into(&self.closed_loop, mean.as_slice(), &mut self.next_mean);
         gemm(n, m, 1, f_u, controller.offsets[t].as_slice(), &mut self.scratch);
-        for ((x, a), b) in self
-            .next_mean
-            .iter_mut()
-            .zip(&self.scratch)
-            .zip(model.dyn_offset[t].iter())
-        {
+        for ((x, a), b) in self.next_mean.iter_mut().zip(&self.scratch).zip(model.dyn_offset[t].iter()) {
             *x += a + b;
         }
         mean.as_mut_slice().copy_from_slice(&self.next_mean);
-        gemm(
-            n,
-            m,
-            m,
-            f_u,
-            controller.sqrt_cov[t].as_slice(),
-            self.fu_a.as_mut_slice(),
-        );
+        gemm(n, m, m, f_u, controller.sqrt_cov[t].as_slice(), self.fu_a.as_mut_slice());
         mul_into(&self.closed_loop, cov, &mut self.closed_cov);
         mul_tr_into(&self.closed_cov, &self.closed_loop, cov);
         let mut noise = DMatrix::zeros(n, n);
@@ -172,9 +153,7 @@ pub fn expected_cost(model: &LocalModel, controller: &LinearGaussian) -> Result<
         z_cov.view_mut((0, 0), (n, n)).copy_from(cov);
         z_cov.view_mut((n, 0), (m, n)).copy_from(&k_sigma);
         z_cov.view_mut((0, n), (n, m)).copy_from(&k_sigma.transpose());
-        z_cov
-            .view_mut((n, n), (m, m))
-            .copy_from(&(&k_sigma * gain.transpose() + &controller.cov[t]));
+        z_cov.view_mut((n, n), (m, m)).copy_from(&(&k_sigma * gain.transpose() + &controller.cov[t]));
         total += quadratic_expectation(&model.cost_zz[t], &model.cost_z[t], &z_mean, &z_cov);
     }
     let (mean, cov) = &marginals[model.horizon()];

@@ -68,9 +68,7 @@ impl KlTerms {
 
     /// The terms of every step of a controller.
     pub fn of(prev: &LinearGaussian) -> Vec<Self> {
-        (0..prev.horizon())
-            .map(|t| Self::new(&prev.gains[t], &prev.offsets[t], &prev.precision[t]))
-            .collect()
+        (0..prev.horizon()).map(|t| Self::new(&prev.gains[t], &prev.offsets[t], &prev.precision[t])).collect()
     }
 }
 
@@ -132,12 +130,7 @@ fn step_in(
     // Q_zz = F'(V F) + C/eta + M'PM (symmetric: the lower triangle, mirrored),
     // q_z = F'(V f + v) + c/eta - M'P k_old.
     gemm(n, n, nm, value_xx.as_slice(), f, ws.vf.as_mut_slice());
-    let (vf, q, c, kl) = (
-        ws.vf.as_slice(),
-        ws.q_zz.as_mut_slice(),
-        inputs.cost_zz.as_slice(),
-        inputs.kl.zz.as_slice(),
-    );
+    let (vf, q, c, kl) = (ws.vf.as_slice(), ws.q_zz.as_mut_slice(), inputs.cost_zz.as_slice(), inputs.kl.zz.as_slice());
     for j in 0..nm {
         for i in j..nm {
             let value = dot(&f[i * n..(i + 1) * n], &vf[j * n..(j + 1) * n]) + c[i + j * nm] * inv_eta + kl[i + j * nm];
@@ -145,14 +138,7 @@ fn step_in(
             q[j + i * nm] = value;
         }
     }
-    gemm(
-        n,
-        n,
-        1,
-        value_xx.as_slice(),
-        inputs.dyn_offset.as_slice(),
-        ws.w.as_mut_slice(),
-    );
+    gemm(n, n, 1, value_xx.as_slice(), inputs.dyn_offset.as_slice(), ws.w.as_mut_slice());
     ws.w += value_x;
     tr_mul_vec_into(inputs.dyn_matrix, ws.w.as_slice(), ws.q_z.as_mut_slice());
     for ((q, c), k) in ws.q_z.iter_mut().zip(inputs.cost_z.iter()).zip(inputs.kl.z.iter()) {
@@ -190,14 +176,7 @@ fn step_in(
     for (v, q) in value_x_t.iter_mut().zip(&ws.q_z.as_slice()[..n]) {
         *v += q;
     }
-    Ok(Step {
-        gain,
-        offset,
-        q_uu,
-        q_uu_factor: chol,
-        value_xx: value_xx_t,
-        value_x: value_x_t,
-    })
+    Ok(Step { gain, offset, q_uu, q_uu_factor: chol, value_xx: value_xx_t, value_x: value_x_t })
 }
 
 /// The backward pass: the controller minimising `E[l]/eta - E[log p_old] - H(p)` under the model.
@@ -218,10 +197,7 @@ pub fn backward(model: &LocalModel, prev: &LinearGaussian, eta: f64) -> Result<L
 /// As [`backward`].
 pub fn backward_with(model: &LocalModel, kl: &[KlTerms], eta: f64) -> Result<LinearGaussian> {
     if !(eta.is_finite() && eta > 0.0) {
-        return Err(crate::error::invalid(
-            "eta",
-            format!("expected a positive finite number, got {eta}"),
-        ));
+        return Err(crate::error::invalid("eta", format!("expected a positive finite number, got {eta}")));
     }
     let horizon = model.horizon();
     let (n, m) = (model.state_dim(), model.action_dim());
@@ -316,10 +292,7 @@ mod tests {
             x0_cov: DMatrix::zeros(1, 1),
         };
         let prev = LinearGaussian::initial(1, 1, &DVector::zeros(1), 1.0).unwrap();
-        assert_eq!(
-            backward(&model, &prev, 0.5).unwrap_err(),
-            CoreError::NotPositiveDefinite { step: 0, eta: 0.5 }
-        );
+        assert_eq!(backward(&model, &prev, 0.5).unwrap_err(), CoreError::NotPositiveDefinite { step: 0, eta: 0.5 });
         assert!(backward(&model, &prev, 2.0).is_ok());
     }
 }

@@ -77,11 +77,7 @@ impl LocalModel {
         }
         let (n, nm) = self.dyn_matrix[0].shape();
         if nm <= n {
-            return Err(shape_error(
-                "F",
-                "(T, n, n+m) with m >= 1".into(),
-                format!("(T, {n}, {nm})"),
-            ));
+            return Err(shape_error("F", "(T, n, n+m) with m >= 1".into(), format!("(T, {n}, {nm})")));
         }
         for (name, len) in [
             ("f", self.dyn_offset.len()),
@@ -90,11 +86,7 @@ impl LocalModel {
             ("cost_z", self.cost_z.len()),
         ] {
             if len != horizon {
-                return Err(shape_error(
-                    name,
-                    format!("T = {horizon} steps like F"),
-                    format!("{len} steps"),
-                ));
+                return Err(shape_error(name, format!("T = {horizon} steps like F"), format!("{len} steps")));
             }
         }
         for t in 0..horizon {

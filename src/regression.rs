@@ -55,10 +55,7 @@ impl CostModel {
             "state" => Ok(CostModel::State),
             "state_action" => Ok(CostModel::StateAction),
             "task" => Ok(CostModel::Task),
-            other => Err(invalid(
-                "cost_model",
-                format!("expected 'state', 'state_action' or 'task', got '{other}'"),
-            )),
+            other => Err(invalid("cost_model", format!("expected 'state', 'state_action' or 'task', got '{other}'"))),
         }
     }
     pub fn name(self) -> &'static str {
@@ -121,10 +118,7 @@ pub struct Fit {
 /// varying directions), and `NonFinite` if a fit produced NaN/Inf.
 pub fn fit(batch: &Batch, cost_model: CostModel, ridge: f64, psd: bool) -> Result<Fit> {
     if cost_model == CostModel::Task {
-        return Err(invalid(
-            "cost_model",
-            "'task' needs tool points and targets: use fit_task",
-        ));
+        return Err(invalid("cost_model", "'task' needs tool points and targets: use fit_task"));
     }
     check_ridge_and_samples(batch, ridge)?;
     let (n, m, horizon) = (batch.state_dim, batch.action_dim, batch.horizon);
@@ -137,12 +131,8 @@ pub fn fit(batch: &Batch, cost_model: CostModel, ridge: f64, psd: bool) -> Resul
     for t in 0..horizon {
         let quad = match cost_model {
             CostModel::State => {
-                let fitted = fit_quadratic(
-                    &state_matrix(batch, t + 1),
-                    &cost_column(batch, t + 1),
-                    Ridge::Fixed(ridge),
-                    psd,
-                )?;
+                let fitted =
+                    fit_quadratic(&state_matrix(batch, t + 1), &cost_column(batch, t + 1), Ridge::Fixed(ridge), psd)?;
                 let (h, b) = fitted.absolute();
                 if t + 1 == horizon {
                     final_xx = h;
@@ -165,18 +155,7 @@ pub fn fit(batch: &Batch, cost_model: CostModel, ridge: f64, psd: bool) -> Resul
         cost_r2.push(quad.r2);
         cost_rmse.push(quad.rmse);
     }
-    assemble(
-        batch,
-        ridge,
-        StageCosts {
-            cost_zz,
-            cost_z,
-            final_xx,
-            final_x,
-        },
-        cost_r2,
-        cost_rmse,
-    )
+    assemble(batch, ridge, StageCosts { cost_zz, cost_z, final_xx, final_x }, cost_r2, cost_rmse)
 }
 
 /// Tool points of a batch and the task they serve (the "task" cost model).
@@ -210,11 +189,7 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
     let (n, m, horizon, samples) = (batch.state_dim, batch.action_dim, batch.horizon, batch.n_samples);
     let width = task.targets.len();
     if width == 0 || !width.is_multiple_of(3) {
-        return Err(crate::error::shape_error(
-            "targets",
-            "(P, 3) with P >= 1".into(),
-            format!("{width} values"),
-        ));
+        return Err(crate::error::shape_error("targets", "(P, 3) with P >= 1".into(), format!("{width} values")));
     }
     let n_points = width / 3;
     if task.points.len() != samples * (horizon + 1) * width {
@@ -230,20 +205,13 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
         return Err(invalid("v", format!("expected a finite number >= 0, got {}", task.v)));
     }
     if !(task.alpha.is_finite() && task.alpha > 0.0) {
-        return Err(invalid(
-            "alpha",
-            format!("expected a positive finite number, got {}", task.alpha),
-        ));
+        return Err(invalid("alpha", format!("expected a positive finite number, got {}", task.alpha)));
     }
     if let Some((ref_states, ref_points)) = task.reference {
         if ref_states.len() != (horizon + 1) * n || ref_points.len() != (horizon + 1) * width {
             return Err(crate::error::shape_error(
                 "reference",
-                format!(
-                    "states ({}, {n}) and tool points ({}, {n_points}, 3)",
-                    horizon + 1,
-                    horizon + 1
-                ),
+                format!("states ({}, {n}) and tool points ({}, {n_points}, 3)", horizon + 1, horizon + 1),
                 format!("{} and {} values", ref_states.len(), ref_points.len()),
             ));
         }
@@ -318,11 +286,7 @@ fn check_ridge_and_samples(batch: &Batch, ridge: f64) -> Result<()> {
         return Err(invalid("ridge", format!("expected a finite number >= 0, got {ridge}")));
     }
     if batch.n_samples < 2 {
-        return Err(CoreError::TooFewSamples {
-            what: "the dynamics fit".into(),
-            needed: 2,
-            got: batch.n_samples,
-        });
+        return Err(CoreError::TooFewSamples { what: "the dynamics fit".into(), needed: 2, got: batch.n_samples });
     }
     Ok(())
 }
@@ -352,15 +316,7 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
         x0_cov,
     };
     for (name, values) in [
-        (
-            "fitted dynamics",
-            model
-                .dyn_matrix
-                .iter()
-                .flat_map(|a| a.iter())
-                .copied()
-                .collect::<Vec<_>>(),
-        ),
+        ("fitted dynamics", model.dyn_matrix.iter().flat_map(|a| a.iter()).copied().collect::<Vec<_>>()),
         (
             "fitted cost",
             model
@@ -375,11 +331,7 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
     ] {
         check_finite(name, &values)?;
     }
-    Ok(Fit {
-        model,
-        cost_r2,
-        cost_rmse,
-    })
+    Ok(Fit { model, cost_r2, cost_rmse })
 }
 
 /// One dynamics regression: `Y ≈ Z F' + 1 f'` by ridge least squares on the centred samples.
@@ -402,9 +354,7 @@ pub fn fit_dynamics_step(
     let (y_mean, yc) = centre(y);
     let full_gram = dense::gram(&zc);
     let largest = full_gram.diagonal().max();
-    let kept: Vec<usize> = (0..z.ncols())
-        .filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest)
-        .collect();
+    let kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest).collect();
     let zk = DMatrix::from_fn(samples, kept.len(), |i, j| zc[(i, kept[j])]);
     let mut gram = DMatrix::from_fn(kept.len(), kept.len(), |i, j| full_gram[(kept[i], kept[j])]);
     for i in 0..kept.len() {
@@ -497,16 +447,7 @@ pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool
         hessian = project_psd(hessian);
     }
     let intercept = c_mean - features_mean(&features).dot(&beta);
-    Ok(QuadraticFit {
-        hessian,
-        gradient,
-        center,
-        intercept,
-        r2,
-        rmse,
-        ridge: used_ridge,
-        rank,
-    })
+    Ok(QuadraticFit { hessian, gradient, center, intercept, r2, rmse, ridge: used_ridge, rank })
 }
 
 /// Nearest PSD matrix in the Frobenius norm: negative eigenvalues set to zero.
@@ -525,9 +466,7 @@ fn whitening_matrix(xc: &DMatrix<f64>) -> DMatrix<f64> {
     let eig = SymmetricEigen::new(cov);
     let largest = eig.eigenvalues.max();
     let kept: Vec<usize> = if largest > 0.0 {
-        (0..d)
-            .filter(|&i| eig.eigenvalues[i] > RELATIVE_VARIANCE_FLOOR * largest)
-            .collect()
+        (0..d).filter(|&i| eig.eigenvalues[i] > RELATIVE_VARIANCE_FLOOR * largest).collect()
     } else {
         Vec::new()
     };
@@ -571,10 +510,7 @@ fn ridge_solve(phi: &DMatrix<f64>, y: &DVector<f64>, lambda: f64) -> DVector<f64
     let rhs = phi.tr_mul(y);
     match gram.clone().cholesky() {
         Some(chol) => chol.solve(&rhs),
-        None => gram
-            .svd(true, true)
-            .solve(&rhs, 1e-12)
-            .unwrap_or_else(|_| DVector::zeros(phi.ncols())),
+        None => gram.svd(true, true).solve(&rhs, 1e-12).unwrap_or_else(|_| DVector::zeros(phi.ncols())),
     }
 }
 
@@ -625,9 +561,7 @@ fn gcv_solve(phi: &DMatrix<f64>, y: &DVector<f64>) -> (DVector<f64>, f64) {
 fn features_mean(features: &DMatrix<f64>) -> DVector<f64> {
     let rows = features.nrows();
     let data = features.as_slice();
-    DVector::from_fn(features.ncols(), |j, _| {
-        data[j * rows..(j + 1) * rows].iter().sum::<f64>() / rows as f64
-    })
+    DVector::from_fn(features.ncols(), |j, _| data[j * rows..(j + 1) * rows].iter().sum::<f64>() / rows as f64)
 }
 
 /// Column means and the centred matrix.
@@ -703,10 +637,7 @@ mod tests {
         let z = gaussian_matrix(&mut rng, 8, 2, 1e-4);
         let y = DMatrix::from_fn(8, 1, |i, _| 2.0 * z[(i, 0)] - z[(i, 1)]);
         let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6).unwrap();
-        assert!(
-            (f_mat[(0, 0)] - 2.0).abs() < 1e-4 && (f_mat[(0, 1)] + 1.0).abs() < 1e-4,
-            "{f_mat}"
-        );
+        assert!((f_mat[(0, 0)] - 2.0).abs() < 1e-4 && (f_mat[(0, 1)] + 1.0).abs() < 1e-4, "{f_mat}");
     }
 
     #[test]
@@ -750,9 +681,6 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(4);
         let x = gaussian_matrix(&mut rng, 20, 7, 1.0);
         let c = DVector::from_fn(20, |i, _| x[(i, 0)]);
-        assert!(matches!(
-            fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true),
-            Err(CoreError::TooFewSamples { .. })
-        ));
+        assert!(matches!(fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true), Err(CoreError::TooFewSamples { .. })));
     }
 }

@@ -53,10 +53,7 @@ pub(crate) mod vectors {
     }
 
     pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<DVector<f64>>, D::Error> {
-        Ok(Vec::<Vec<f64>>::deserialize(d)?
-            .into_iter()
-            .map(DVector::from_vec)
-            .collect())
+        Ok(Vec::<Vec<f64>>::deserialize(d)?.into_iter().map(DVector::from_vec).collect())
     }
 }
 
@@ -69,10 +66,7 @@ pub(crate) mod matrices {
     }
 
     pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<DMatrix<f64>>, D::Error> {
-        Vec::<Vec<Vec<f64>>>::deserialize(d)?
-            .into_iter()
-            .map(from_rows)
-            .collect()
+        Vec::<Vec<Vec<f64>>>::deserialize(d)?.into_iter().map(from_rows).collect()
     }
 }
 
@@ -83,9 +77,8 @@ pub(crate) mod bounds {
     type Bounds = Option<(Vec<f64>, Vec<f64>)>;
 
     pub(crate) fn serialize<S: Serializer>(bounds: &Bounds, s: S) -> Result<S::Ok, S::Error> {
-        let rows: Option<Vec<[f64; 2]>> = bounds
-            .as_ref()
-            .map(|(low, high)| low.iter().zip(high).map(|(l, h)| [*l, *h]).collect());
+        let rows: Option<Vec<[f64; 2]>> =
+            bounds.as_ref().map(|(low, high)| low.iter().zip(high).map(|(l, h)| [*l, *h]).collect());
         rows.serialize(s)
     }
 
@@ -112,11 +105,8 @@ mod tests {
     #[test]
     fn matrices_are_rows_and_round_trip_exactly() {
         let m = DMatrix::from_row_slice(2, 3, &[1.0, 2.0, 3.0, 0.1, 1e-300, -7.25]);
-        let holder = Holder {
-            m: m.clone(),
-            ms: vec![m.clone(), m.transpose()],
-            v: DVector::from_vec(vec![0.3, 1.0 / 3.0]),
-        };
+        let holder =
+            Holder { m: m.clone(), ms: vec![m.clone(), m.transpose()], v: DVector::from_vec(vec![0.3, 1.0 / 3.0]) };
         let json = serde_json::to_string(&holder).unwrap();
         assert!(json.starts_with(r#"{"m":[[1.0,2.0,3.0],[0.1,1e-300,-7.25]]"#), "{json}");
         assert_eq!(serde_json::from_str::<Holder>(&json).unwrap(), holder);

@@ -36,11 +36,7 @@ pub(crate) fn check_matrix(
     cols: usize,
 ) -> Result<()> {
     if mat.shape() != (rows, cols) {
-        return Err(shape_error(
-            &label(name, step),
-            format!("({rows}, {cols})"),
-            format!("{:?}", mat.shape()),
-        ));
+        return Err(shape_error(&label(name, step), format!("({rows}, {cols})"), format!("{:?}", mat.shape())));
     }
     check_finite(name, mat.as_slice())
 }
@@ -48,11 +44,7 @@ pub(crate) fn check_matrix(
 /// A `(len,)` vector of finite numbers.
 pub(crate) fn check_vector(name: &str, step: Option<usize>, v: &DVector<f64>, len: usize) -> Result<()> {
     if v.len() != len {
-        return Err(shape_error(
-            &label(name, step),
-            format!("({len},)"),
-            format!("({},)", v.len()),
-        ));
+        return Err(shape_error(&label(name, step), format!("({len},)"), format!("({},)", v.len())));
     }
     check_finite(name, v.as_slice())
 }
@@ -93,10 +85,7 @@ pub(crate) fn check_positive(name: &str, value: f64) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(crate::error::invalid(
-            name,
-            format!("expected a positive finite number, got {value}"),
-        ))
+        Err(crate::error::invalid(name, format!("expected a positive finite number, got {value}")))
     }
 }
 
@@ -105,9 +94,6 @@ pub(crate) fn check_non_negative(name: &str, value: f64) -> Result<()> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(crate::error::invalid(
-            name,
-            format!("expected a finite number >= 0, got {value}"),
-        ))
+        Err(crate::error::invalid(name, format!("expected a finite number >= 0, got {value}")))
     }
 }

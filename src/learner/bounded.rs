@@ -34,12 +34,7 @@ pub(super) fn solve_within_bounds(
     }
     let n = model.state_dim();
     // Stiff relative to the model's own curvature, so a pinned joint barely moves.
-    let scale = model
-        .cost_zz
-        .iter()
-        .map(|c| c.amax())
-        .fold(model.final_xx.amax(), f64::max)
-        .max(1e-12);
+    let scale = model.cost_zz.iter().map(|c| c.amax()).fold(model.final_xx.amax(), f64::max).max(1e-12);
     let stiffness = 1e4 * scale;
     let mut penalised = model.clone();
     let mut sol = free.clone();
@@ -68,16 +63,8 @@ pub(super) fn solve_within_bounds(
     }
     let shifted = shift_inside(config, model, &mut controller);
     // The KL depends on the dynamics and the controllers only, not on the penalties.
-    let kl = if shifted || pinned {
-        kl_divergence(&controller, prev, model)?
-    } else {
-        sol.kl
-    };
-    Ok(Solution {
-        controller,
-        eta: sol.eta,
-        kl,
-    })
+    let kl = if shifted || pinned { kl_divergence(&controller, prev, model)? } else { sol.kl };
+    Ok(Solution { controller, eta: sol.eta, kl })
 }
 
 /// The allowed box `(low_i, high_i)` of a mean command from the state `x`: `bounds` less the
@@ -96,11 +83,7 @@ fn command_box(config: &Config, x: &[f64]) -> Vec<(f64, f64)> {
             if lo > hi {
                 continue; // no safe command from x at all: act() will refuse it
             }
-            let (lo_in, hi_in) = if hi - lo > 2.0 * margin {
-                (lo + margin, hi - margin)
-            } else {
-                (lo, hi)
-            };
+            let (lo_in, hi_in) = if hi - lo > 2.0 * margin { (lo + margin, hi - margin) } else { (lo, hi) };
             let (b_lo, b_hi) = (boxes[i].0.max(lo_in), boxes[i].1.min(hi_in));
             boxes[i] = if b_lo <= b_hi { (b_lo, b_hi) } else { (lo_in, hi_in) };
         }

@@ -30,10 +30,7 @@ impl StepRule {
             "paper" => Ok(StepRule::Paper),
             "gps" => Ok(StepRule::Gps),
             "line_search" => Ok(StepRule::LineSearch),
-            other => Err(invalid(
-                "step_rule",
-                format!("expected 'paper', 'gps' or 'line_search', got '{other}'"),
-            )),
+            other => Err(invalid("step_rule", format!("expected 'paper', 'gps' or 'line_search', got '{other}'"))),
         }
     }
     pub fn name(self) -> &'static str {
@@ -98,12 +95,7 @@ pub struct TaskConfig {
 impl TaskConfig {
     /// The task of `targets` `(P, 3)` with the paper's distance cost and a reset at 100 mm.
     pub fn new(targets: Vec<f64>) -> Self {
-        Self {
-            targets,
-            v: crate::DEFAULT_V,
-            alpha: crate::DEFAULT_ALPHA,
-            exploration_distance: 100.0,
-        }
+        Self { targets, v: crate::DEFAULT_V, alpha: crate::DEFAULT_ALPHA, exploration_distance: 100.0 }
     }
 
     /// The number of target points `P`.
@@ -144,18 +136,10 @@ pub struct Recommended {
 /// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
 pub fn recommended(cost_model: CostModel) -> Recommended {
     match cost_model {
-        CostModel::State | CostModel::StateAction => Recommended {
-            horizon: 3,
-            n_samples: 40,
-            search_factors: SEARCH_FACTORS.to_vec(),
-            search_grow: 4.0,
-        },
-        CostModel::Task => Recommended {
-            horizon: 1,
-            n_samples: 9,
-            search_factors: vec![1.0, 0.25],
-            search_grow: 8.0,
-        },
+        CostModel::State | CostModel::StateAction => {
+            Recommended { horizon: 3, n_samples: 40, search_factors: SEARCH_FACTORS.to_vec(), search_grow: 4.0 }
+        }
+        CostModel::Task => Recommended { horizon: 1, n_samples: 9, search_factors: vec![1.0, 0.25], search_grow: 8.0 },
     }
 }
 
@@ -165,11 +149,7 @@ pub fn random_seed() -> u64 {
     use std::collections::hash_map::RandomState;
     use std::hash::{BuildHasher, Hasher};
     let mut h = RandomState::new().build_hasher();
-    h.write_u128(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos()),
-    );
+    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos()));
     h.finish()
 }
 
@@ -268,19 +248,13 @@ impl Config {
             return Err(invalid("horizon", "expected T >= 1"));
         }
         if self.n_samples < 2 {
-            return Err(invalid(
-                "n_samples",
-                format!("expected at least 2, got {}", self.n_samples),
-            ));
+            return Err(invalid("n_samples", format!("expected at least 2, got {}", self.n_samples)));
         }
         check_positive("cov_ini", self.cov_ini)?;
         check_positive("epsilon", self.epsilon_ini)?;
         check_non_negative("ridge", self.ridge)?;
         if self.search_factors.is_empty() || self.search_factors.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
-            return Err(invalid(
-                "line_search_factors",
-                "expected one or more positive finite factors",
-            ));
+            return Err(invalid("line_search_factors", "expected one or more positive finite factors"));
         }
         if !(self.search_grow.is_finite() && self.search_grow >= 1.0) {
             return Err(invalid(
@@ -312,21 +286,14 @@ impl Config {
             if low.len() != m || high.len() != m {
                 return Err(invalid(
                     "bounds",
-                    format!(
-                        "expected (low, high) of {m} values each, got {} and {}",
-                        low.len(),
-                        high.len()
-                    ),
+                    format!("expected (low, high) of {m} values each, got {} and {}", low.len(), high.len()),
                 ));
             }
             check_finite("bounds", low)?;
             check_finite("bounds", high)?;
             check_non_negative("bound_margin", self.bound_margin)?;
             if let Some(i) = (0..m).find(|&i| low[i] + self.bound_margin > high[i] - self.bound_margin) {
-                return Err(invalid(
-                    "bounds",
-                    format!("low[{i}] + bound_margin exceeds high[{i}] - bound_margin"),
-                ));
+                return Err(invalid("bounds", format!("low[{i}] + bound_margin exceeds high[{i}] - bound_margin")));
             }
         }
         check_non_negative("margin", self.margin)

@@ -201,10 +201,7 @@ impl Learner {
     }
 
     fn enveloped(&self, controller: &LinearGaussian) -> LinearGaussian {
-        LinearGaussian {
-            envelope: self.config.envelope.clone(),
-            ..controller.clone()
-        }
+        LinearGaussian { envelope: self.config.envelope.clone(), ..controller.clone() }
     }
 
     /// `count x T x m` standard normal numbers, C-order, reproducible from the seed.
@@ -236,10 +233,7 @@ impl Learner {
             ));
         }
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
-            return Err(invalid(
-                "tool_points",
-                "cost_model='task' needs the batch's tool points (N, T+1, P, 3)",
-            ));
+            return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
         }
         match self.config.step_rule {
             StepRule::Paper => self.tell_paper(batch, tool_points),
@@ -256,15 +250,17 @@ impl Learner {
                     targets: &task.targets,
                     v: task.v,
                     alpha: task.alpha,
-                    reference: self
-                        .reference
-                        .as_ref()
-                        .map(|r| (r.states.as_slice(), r.points.as_slice())),
+                    reference: self.reference.as_ref().map(|r| (r.states.as_slice(), r.points.as_slice())),
                 };
                 fit_task(batch, &data, self.config.ridge)
             }
             _ => fit(batch, self.config.cost_model, self.config.ridge, self.config.psd),
         }
+    }
+
+    /// The KL-bounded step from the current controller on `model` at the current epsilon.
+    fn step_from(&self, model: &LocalModel) -> Result<Solution> {
+        solve_within_bounds(&self.config, model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)
     }
 
     fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
@@ -273,13 +269,7 @@ impl Learner {
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
             let epsilon = 0.5 * self.epsilon.min(acc.step_kl);
-            let sol = solve_within_bounds(
-                &self.config,
-                &acc.model,
-                &acc.sampler,
-                &KlTerms::of(&acc.sampler),
-                epsilon,
-            )?;
+            let sol = solve_within_bounds(&self.config, &acc.model, &acc.sampler, &KlTerms::of(&acc.sampler), epsilon)?;
             let message = format!(
                 "rejected: batch cost {batch_cost:.6e} > accepted {:.6e}; epsilon {epsilon_before:.3e} -> {epsilon:.3e}",
                 acc.batch_cost
@@ -289,29 +279,11 @@ impl Learner {
             return Ok(self.finish_step(sol, false, epsilon, batch_cost, batch.n_samples, Vec::new(), message));
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = solve_within_bounds(
-            &self.config,
-            &fitted.model,
-            &self.controller,
-            &KlTerms::of(&self.controller),
-            self.epsilon,
-        )?;
-        self.accepted = Some(Accepted {
-            model: fitted.model,
-            sampler: self.controller.clone(),
-            batch_cost,
-            step_kl: sol.kl,
-        });
+        let sol = self.step_from(&fitted.model)?;
+        self.accepted =
+            Some(Accepted { model: fitted.model, sampler: self.controller.clone(), batch_cost, step_kl: sol.kl });
         let epsilon = self.epsilon;
-        Ok(self.finish_step(
-            sol,
-            true,
-            epsilon,
-            batch_cost,
-            batch.n_samples,
-            fitted.cost_r2,
-            String::new(),
-        ))
+        Ok(self.finish_step(sol, true, epsilon, batch_cost, batch.n_samples, fitted.cost_r2, String::new()))
     }
 
     fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
@@ -328,13 +300,7 @@ impl Learner {
             self.epsilon = epsilon;
         }
         let fitted = self.fit(batch, tool_points)?;
-        let sol = solve_within_bounds(
-            &self.config,
-            &fitted.model,
-            &self.controller,
-            &KlTerms::of(&self.controller),
-            self.epsilon,
-        )?;
+        let sol = self.step_from(&fitted.model)?;
         self.gps = Some(GpsMemory {
             model: fitted.model,
             sampler: self.controller.clone(),
@@ -360,12 +326,7 @@ impl Learner {
             match solve_within_bounds(&self.config, &fitted.model, &self.controller, &kl_terms, epsilon) {
                 // Where the bound is inactive several epsilons give the same controller.
                 Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
-                Ok(sol) => candidates.push(Candidate {
-                    controller: sol.controller,
-                    epsilon,
-                    eta: sol.eta,
-                    kl: sol.kl,
-                }),
+                Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
                 Err(e) => {
                     first_error.get_or_insert(e);
                 }
@@ -396,10 +357,7 @@ impl Learner {
             candidate_costs: Vec::new(),
             selected: None,
             cost_r2: fitted.cost_r2,
-            message: format!(
-                "{} candidates to evaluate",
-                pending.candidates.len() + pending.with_baseline as usize
-            ),
+            message: format!("{} candidates to evaluate", pending.candidates.len() + pending.with_baseline as usize),
         };
         self.pending = Some(pending);
         Ok(update)
@@ -428,10 +386,7 @@ impl Learner {
         let (baseline, evaluated) = if pending.with_baseline {
             (totals[0], &totals[1..])
         } else {
-            (
-                self.baseline_cost.expect("baseline known when not evaluated"),
-                &totals[..],
-            )
+            (self.baseline_cost.expect("baseline known when not evaluated"), &totals[..])
         };
         let best = evaluated
             .iter()
@@ -444,10 +399,8 @@ impl Learner {
                 let chosen = pending.candidates[i].clone();
                 self.controller = chosen.controller;
                 self.epsilon = chosen.epsilon;
-                let message = format!(
-                    "accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}",
-                    chosen.epsilon
-                );
+                let message =
+                    format!("accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
                 (true, chosen.eta, chosen.kl, cost, message)
             }
             None => {
@@ -502,9 +455,7 @@ impl Learner {
     /// is unimodal in practice, so the remaining, smaller steps would not be chosen.
     pub fn evaluation_complete(&self, costs: &[f64], count: usize) -> Result<bool> {
         let Some(pending) = &self.pending else {
-            return Err(CoreError::Protocol {
-                message: "evaluation_complete: no candidates await evaluation".into(),
-            });
+            return Err(CoreError::Protocol { message: "evaluation_complete: no candidates await evaluation".into() });
         };
         let width = self.config.horizon + 1;
         let total = pending.candidates.len() + pending.with_baseline as usize;
@@ -544,11 +495,7 @@ impl Learner {
         let needed = 1 + pending.with_baseline as usize;
         if count < needed.min(total) || count > total || costs.len() != count * width {
             let expected = format!("(C, T+1) with {needed} <= C <= {total}, T+1 = {width}");
-            return Err(shape_error(
-                "costs",
-                expected,
-                format!("{} values for C = {count}", costs.len()),
-            ));
+            return Err(shape_error("costs", expected, format!("{} values for C = {count}", costs.len())));
         }
         check_finite("costs", costs)?;
         if let Some(task) = self.config.task_model() {
@@ -704,10 +651,7 @@ impl Learner {
         };
         check_controller("controller", &self.controller)?;
         if self.controller.envelope.is_some() {
-            return Err(invalid(
-                "controller",
-                "the stored controller carries no envelope (the configuration does)",
-            ));
+            return Err(invalid("controller", "the stored controller carries no envelope (the configuration does)"));
         }
         check_positive("epsilon", self.epsilon)?;
         if let Some(eta) = self.eta {
@@ -740,18 +684,12 @@ impl Learner {
             check_finite("pending.batch_cost", &[p.batch_cost])?;
             check_finite("pending.cost_r2", &p.cost_r2)?;
             if !p.with_baseline && self.baseline_cost.is_none() {
-                return Err(invalid(
-                    "pending",
-                    "candidates without a baseline need a known baseline_cost",
-                ));
+                return Err(invalid("pending", "candidates without a baseline need a known baseline_cost"));
             }
         }
         match (&self.reference, config.task_model()) {
             (Some(r), Some(task)) => r.validate(config, task),
-            (Some(_), None) => Err(invalid(
-                "reference",
-                "only the 'task' cost model keeps a reference rollout",
-            )),
+            (Some(_), None) => Err(invalid("reference", "only the 'task' cost model keeps a reference rollout")),
             (None, _) => Ok(()),
         }
     }
@@ -776,11 +714,7 @@ impl Serialize for Fields<'_> {
 
 impl Serialize for Learner {
     fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
-        Versioned {
-            version: STATE_VERSION,
-            learner: Fields(self),
-        }
-        .serialize(s)
+        Versioned { version: STATE_VERSION, learner: Fields(self) }.serialize(s)
     }
 }
 
@@ -825,11 +759,7 @@ mod tests {
         noise: bool,
     ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let (horizon, n) = (learner.config.horizon, learner.state_dim());
-        let eps = if noise {
-            learner.sample_noise(count)
-        } else {
-            vec![0.0; count * horizon * n]
-        };
+        let eps = if noise { learner.sample_noise(count) } else { vec![0.0; count * horizon * n] };
         let ctrl = &learner.controller;
         let mut states = Vec::new();
         let mut actions = Vec::new();
@@ -840,12 +770,7 @@ mod tests {
             costs.push((&x - target).norm_squared());
             for t in 0..horizon {
                 let mut u = vec![0.0; n];
-                ctrl.act_into(
-                    t,
-                    x.as_slice(),
-                    Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]),
-                    &mut u,
-                );
+                ctrl.act_into(t, x.as_slice(), Some(&eps[(s * horizon + t) * n..(s * horizon + t + 1) * n]), &mut u);
                 actions.extend(&u);
                 x = DVector::from_vec(u); // x_{t+1} = u_t
                 states.extend(x.iter());
@@ -910,11 +835,7 @@ mod tests {
     fn every_rule_converges_on_a_kinematic_quadratic() {
         for rule in [StepRule::Paper, StepRule::Gps, StepRule::LineSearch] {
             let (learner, distance) = run(rule, 8);
-            assert!(
-                distance < 1e-2,
-                "{rule:?}: distance {distance} after {} iterations",
-                learner.iteration
-            );
+            assert!(distance < 1e-2, "{rule:?}: distance {distance} after {} iterations", learner.iteration);
         }
     }
 
@@ -968,23 +889,14 @@ mod tests {
     #[test]
     fn protocol_misuse_is_an_error() {
         let mut learner = Learner::new(config(StepRule::LineSearch)).unwrap();
-        assert!(matches!(
-            learner.evaluate(&[0.0, 0.0], 1, None),
-            Err(CoreError::Protocol { .. })
-        ));
+        assert!(matches!(learner.evaluate(&[0.0, 0.0], 1, None), Err(CoreError::Protocol { .. })));
     }
 
     #[test]
     fn handed_out_controllers_carry_the_envelope() {
-        let envelope = SafetyEnvelope::new(
-            vec![-1.0; 2],
-            vec![1.0; 2],
-            Some(vec![0.5; 2]),
-            None,
-            None,
-            EnvelopeMode::Clip,
-        )
-        .unwrap();
+        let envelope =
+            SafetyEnvelope::new(vec![-1.0; 2], vec![1.0; 2], Some(vec![0.5; 2]), None, None, EnvelopeMode::Clip)
+                .unwrap();
         let mut cfg = config(StepRule::LineSearch);
         cfg.envelope = Some(envelope.clone());
         let mut learner = Learner::new(cfg).unwrap();
@@ -992,14 +904,9 @@ mod tests {
         assert!(learner.controller.envelope.is_none());
         let target = DVector::from_vec(vec![3.0, -2.0]);
         let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
-        learner
-            .tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None)
-            .unwrap();
+        learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
         assert!(!learner.candidates().is_empty());
-        assert!(learner
-            .candidates()
-            .iter()
-            .all(|c| c.envelope.as_ref() == Some(&envelope)));
+        assert!(learner.candidates().iter().all(|c| c.envelope.as_ref() == Some(&envelope)));
         let mut wrong = config(StepRule::LineSearch);
         wrong.envelope =
             Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, EnvelopeMode::Clip).unwrap());

@@ -22,10 +22,7 @@ impl Reference {
     pub(super) fn row(config: &Config, task: &TaskConfig, row: usize, states: &[f64], points: &[f64]) -> Self {
         let width = config.horizon + 1;
         let (sn, pn) = (width * config.x0.len(), width * task.targets.len());
-        Self {
-            states: states[row * sn..(row + 1) * sn].to_vec(),
-            points: points[row * pn..(row + 1) * pn].to_vec(),
-        }
+        Self { states: states[row * sn..(row + 1) * sn].to_vec(), points: points[row * pn..(row + 1) * pn].to_vec() }
     }
 
     /// # Errors
@@ -50,12 +47,7 @@ impl Reference {
         let last = &self.points[self.points.len() - width..];
         let n_points = task.n_points();
         (0..n_points)
-            .map(|p| {
-                (0..3)
-                    .map(|k| (last[3 * p + k] - task.targets[3 * p + k]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
+            .map(|p| (0..3).map(|k| (last[3 * p + k] - task.targets[3 * p + k]).powi(2)).sum::<f64>().sqrt())
             .sum::<f64>()
             / n_points as f64
     }

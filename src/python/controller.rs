@@ -30,27 +30,15 @@ fn controller_from_arrays(
     let gains = gains.as_array();
     let shape = gains.shape().to_vec();
     if shape.len() != 3 || shape.contains(&0) {
-        return Err(value_error(format!(
-            "K: expected (T, m, n) with T, m, n >= 1, got {}",
-            format_shape(&shape)
-        )));
+        return Err(value_error(format!("K: expected (T, m, n) with T, m, n >= 1, got {}", format_shape(&shape))));
     }
     check_shape("K", &gains, &["T", "m", "n"], &[None, None, None])?;
     let (horizon, m) = (shape[0], shape[1]);
     let offsets = as_array("k", k_offset)?;
     check_shape("k", &offsets.as_array(), &["T", "m"], &[Some(horizon), Some(m)])?;
     let covs = as_array("cov", cov)?;
-    check_shape(
-        "cov",
-        &covs.as_array(),
-        &["T", "m", "m"],
-        &[Some(horizon), Some(m), Some(m)],
-    )?;
-    Ok(LinearGaussian::new(
-        matrices(&gains),
-        vectors(&offsets.as_array()),
-        matrices(&covs.as_array()),
-    )?)
+    check_shape("cov", &covs.as_array(), &["T", "m", "m"], &[Some(horizon), Some(m), Some(m)])?;
+    Ok(LinearGaussian::new(matrices(&gains), vectors(&offsets.as_array()), matrices(&covs.as_array()))?)
 }
 
 #[pymethods]
@@ -59,9 +47,7 @@ impl PyLinearGaussian {
     #[pyo3(signature = (K, k, cov))]
     #[allow(non_snake_case)]
     fn new(K: &Bound<'_, PyAny>, k: &Bound<'_, PyAny>, cov: &Bound<'_, PyAny>) -> PyResult<Self> {
-        Ok(Self {
-            inner: controller_from_arrays(K, k, cov)?,
-        })
+        Ok(Self { inner: controller_from_arrays(K, k, cov)? })
     }
 
     /// Gains K, (T, m, n).
@@ -109,9 +95,7 @@ impl PyLinearGaussian {
     ) -> PyResult<Bound<'py, PyAny>> {
         let horizon = self.inner.horizon();
         if t < 0 || t as usize >= horizon {
-            return Err(PyIndexError::new_err(format!(
-                "t: expected 0 <= t < T = {horizon}, got {t}"
-            )));
+            return Err(PyIndexError::new_err(format!("t: expected 0 <= t < T = {horizon}, got {t}")));
         }
         let (n, m) = (self.inner.state_dim(), self.inner.action_dim());
         let x = as_array("x", x)?;
@@ -140,8 +124,7 @@ impl PyLinearGaussian {
         let mut out = vec![0.0; batch * m];
         for b in 0..batch {
             let eps = noise.as_ref().map(|v| &v[b * m..(b + 1) * m]);
-            self.inner
-                .act(t as usize, &xs[b * n..(b + 1) * n], eps, &mut out[b * m..(b + 1) * m])?;
+            self.inner.act(t as usize, &xs[b * n..(b + 1) * n], eps, &mut out[b * m..(b + 1) * m])?;
         }
         let array = Array1::from_vec(out).into_pyarray(py);
         if single {
@@ -169,9 +152,7 @@ impl PyLinearGaussian {
     #[pyo3(signature = (envelope))]
     fn with_envelope(&self, envelope: Option<&Bound<'_, PySafetyEnvelope>>) -> PyResult<Self> {
         let envelope = envelope.map(|e| e.get().inner.clone());
-        Ok(Self {
-            inner: self.inner.with_envelope(envelope)?,
-        })
+        Ok(Self { inner: self.inner.with_envelope(envelope)? })
     }
 
     fn __repr__(&self) -> String {
@@ -180,25 +161,17 @@ impl PyLinearGaussian {
             self.inner.horizon(),
             self.inner.action_dim(),
             self.inner.state_dim(),
-            if self.inner.envelope.is_some() {
-                ", with envelope"
-            } else {
-                ""
-            }
+            if self.inner.envelope.is_some() { ", with envelope" } else { "" }
         )
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other
-            .cast::<PyLinearGaussian>()
-            .is_ok_and(|o| o.get().inner == self.inner)
+        other.cast::<PyLinearGaussian>().is_ok_and(|o| o.get().inner == self.inner)
     }
 }
 
 /// Unpickles a controller from its state: JSON text, or (older pickles) a dict of arrays.
 #[pyfunction]
 pub(crate) fn _rebuild_linear_gaussian(state: &Bound<'_, PyAny>) -> PyResult<PyLinearGaussian> {
-    Ok(PyLinearGaussian {
-        inner: from_state(state)?,
-    })
+    Ok(PyLinearGaussian { inner: from_state(state)? })
 }

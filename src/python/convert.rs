@@ -18,19 +18,12 @@ pub(crate) type Array<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 
 /// Converts an argument to a float64 array, naming it when that fails.
 pub(crate) fn as_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Array<'py>> {
-    obj.extract::<Array<'py>>().map_err(|_| {
-        value_error(format!(
-            "{name}: expected an array of real numbers, got {}",
-            type_name(obj)
-        ))
-    })
+    obj.extract::<Array<'py>>()
+        .map_err(|_| value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj))))
 }
 
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
-    obj.get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "an unknown type".into())
+    obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "an unknown type".into())
 }
 
 /// Checks `array`'s shape against labelled dimensions (`None` = any size) and finiteness.
@@ -67,10 +60,7 @@ pub(crate) fn check_shape(
 pub(crate) fn format_shape(shape: &[usize]) -> String {
     match shape {
         [one] => format!("({one},)"),
-        _ => format!(
-            "({})",
-            shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
-        ),
+        _ => format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
     }
 }
 
@@ -102,18 +92,13 @@ pub(crate) fn bounds_arg(obj: &Bound<'_, PyAny>, m: usize) -> PyResult<(Vec<f64>
     let a = as_array("bounds", obj)?;
     let view = a.as_array();
     check_shape("bounds", &view, &["m", "2"], &[Some(m), Some(2)])?;
-    Ok((
-        view.iter().step_by(2).copied().collect(),
-        view.iter().skip(1).step_by(2).copied().collect(),
-    ))
+    Ok((view.iter().step_by(2).copied().collect(), view.iter().skip(1).step_by(2).copied().collect()))
 }
 
 /// A count argument: an integer `>= at_least`, named in the error.
 pub(crate) fn count_arg(name: &str, value: i64, at_least: i64) -> PyResult<usize> {
     if value < at_least {
-        return Err(value_error(format!(
-            "{name}: expected an integer >= {at_least}, got {value}"
-        )));
+        return Err(value_error(format!("{name}: expected an integer >= {at_least}, got {value}")));
     }
     Ok(value as usize)
 }
@@ -128,29 +113,21 @@ fn matrix(a: &ArrayViewD<f64>) -> DMatrix<f64> {
 }
 /// The `(T, len)` array as one vector per step.
 pub(crate) fn vectors(a: &ArrayViewD<f64>) -> Vec<DVector<f64>> {
-    a.axis_iter(Axis(0))
-        .map(|v| DVector::from_iterator(v.len(), v.iter().copied()))
-        .collect()
+    a.axis_iter(Axis(0)).map(|v| DVector::from_iterator(v.len(), v.iter().copied())).collect()
 }
 
 /// One matrix per step as a `(T, rows, cols)` array.
 pub(crate) fn stack_matrices<'py>(py: Python<'py>, mats: &[DMatrix<f64>]) -> Bound<'py, PyAny> {
     let (r, c) = mats.first().map_or((0, 0), |m| m.shape());
-    Array3::from_shape_fn((mats.len(), r, c), |(t, i, j)| mats[t][(i, j)])
-        .into_pyarray(py)
-        .into_any()
+    Array3::from_shape_fn((mats.len(), r, c), |(t, i, j)| mats[t][(i, j)]).into_pyarray(py).into_any()
 }
 /// One vector per step as a `(T, len)` array.
 pub(crate) fn stack_vectors<'py>(py: Python<'py>, vecs: &[DVector<f64>]) -> Bound<'py, PyAny> {
     let len = vecs.first().map_or(0, |v| v.len());
-    Array2::from_shape_fn((vecs.len(), len), |(t, i)| vecs[t][i])
-        .into_pyarray(py)
-        .into_any()
+    Array2::from_shape_fn((vecs.len(), len), |(t, i)| vecs[t][i]).into_pyarray(py).into_any()
 }
 pub(crate) fn matrix_array<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyAny> {
-    Array2::from_shape_fn(m.shape(), |(i, j)| m[(i, j)])
-        .into_pyarray(py)
-        .into_any()
+    Array2::from_shape_fn(m.shape(), |(i, j)| m[(i, j)]).into_pyarray(py).into_any()
 }
 pub(crate) fn vector_array<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyAny> {
     Array1::from_vec(v.to_vec()).into_pyarray(py).into_any()
@@ -194,12 +171,7 @@ impl OwnedBatch {
         }
         let a = as_array("actions", actions)?;
         let a = a.as_array();
-        check_shape(
-            "actions",
-            &a,
-            &["N", "T", "m"],
-            &[Some(samples), Some(horizon), dims.map(|d| d.2)],
-        )?;
+        check_shape("actions", &a, &["N", "T", "m"], &[Some(samples), Some(horizon), dims.map(|d| d.2)])?;
         let m = a.shape()[2];
         if m == 0 {
             return Err(value_error("actions: expected (N, T, m) with m >= 1, got m = 0"));
@@ -237,10 +209,7 @@ fn json_value(obj: &Bound<'_, PyAny>) -> PyResult<serde_json::Value> {
         if let Ok(v) = obj.extract::<u64>() {
             return Ok(Value::from(v));
         }
-        return Ok(Value::from(
-            obj.extract::<i64>()
-                .map_err(|_| value_error("state: an integer out of range"))?,
-        ));
+        return Ok(Value::from(obj.extract::<i64>().map_err(|_| value_error("state: an integer out of range"))?));
     }
     if obj.is_instance_of::<PyFloat>() {
         let v: f64 = obj.extract()?;
@@ -251,28 +220,19 @@ fn json_value(obj: &Bound<'_, PyAny>) -> PyResult<serde_json::Value> {
     if let Ok(dict) = obj.cast::<PyDict>() {
         let mut map = serde_json::Map::with_capacity(dict.len());
         for (key, value) in dict.iter() {
-            let key = key
-                .extract::<String>()
-                .map_err(|_| value_error("state: expected string keys"))?;
+            let key = key.extract::<String>().map_err(|_| value_error("state: expected string keys"))?;
             map.insert(key, json_value(&value)?);
         }
         return Ok(Value::Object(map));
     }
     if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        return obj
-            .try_iter()?
-            .map(|item| json_value(&item?))
-            .collect::<PyResult<Vec<_>>>()
-            .map(Value::Array);
+        return obj.try_iter()?.map(|item| json_value(&item?)).collect::<PyResult<Vec<_>>>().map(Value::Array);
     }
     if obj.hasattr("tolist")? {
         // NumPy arrays and scalars (a state read back from an older run log holds arrays).
         return json_value(&obj.call_method0("tolist")?);
     }
-    Err(value_error(format!(
-        "state: expected plain values, lists and dicts, got {}",
-        type_name(obj)
-    )))
+    Err(value_error(format!("state: expected plain values, lists and dicts, got {}", type_name(obj))))
 }
 
 /// JSON text as Python values (dicts, lists, floats, ints, strings, None).

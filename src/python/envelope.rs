@@ -55,10 +55,7 @@ fn broadcast_vectors(args: &[(&str, Option<&Bound<'_, PyAny>>)]) -> PyResult<Vec
             "low/high: expected at least one of the limits as an (m,) array to give m (numbers broadcast to it)",
         ));
     };
-    Ok(values
-        .into_iter()
-        .map(|v| v.map(|v| if v.len() == 1 && m != 1 { vec![v[0]; m] } else { v }))
-        .collect())
+    Ok(values.into_iter().map(|v| v.map(|v| if v.len() == 1 && m != 1 { vec![v[0]; m] } else { v })).collect())
 }
 
 fn optional_vector<'py>(py: Python<'py>, v: Option<&[f64]>) -> Option<Bound<'py, PyAny>> {
@@ -113,9 +110,7 @@ impl PySafetyEnvelope {
         let mut next = || v.next().expect("one value per argument");
         let (low, high) = (next().expect("given"), next().expect("given"));
         let (max_step, center, max_distance) = (next(), next(), next());
-        Ok(Self {
-            inner: SafetyEnvelope::new(low, high, max_step, center, max_distance, mode)?,
-        })
+        Ok(Self { inner: SafetyEnvelope::new(low, high, max_step, center, max_distance, mode)? })
     }
 
     /// Lower joint limits (m,), margin included.
@@ -206,12 +201,7 @@ impl PySafetyEnvelope {
     }
 
     fn __repr__(&self) -> String {
-        let list = |v: &[f64]| {
-            format!(
-                "[{}]",
-                v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")
-            )
-        };
+        let list = |v: &[f64]| format!("[{}]", v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", "));
         let optional = |v: Option<&[f64]>| v.map_or("None".to_string(), list);
         let e = &self.inner;
         format!(
@@ -226,8 +216,6 @@ impl PySafetyEnvelope {
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other
-            .cast::<PySafetyEnvelope>()
-            .is_ok_and(|o| o.get().inner == self.inner)
+        other.cast::<PySafetyEnvelope>().is_ok_and(|o| o.get().inner == self.inner)
     }
 }

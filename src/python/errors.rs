@@ -12,12 +12,7 @@ create_exception!(
     PyValueError,
     "Q_uu of the backward pass is not positive definite for this eta (attributes: step, eta)."
 );
-create_exception!(
-    ilqg_rs._core,
-    EtaSearchError,
-    PyRuntimeError,
-    "The eta search found no eta meeting the KL bound."
-);
+create_exception!(ilqg_rs._core, EtaSearchError, PyRuntimeError, "The eta search found no eta meeting the KL bound.");
 create_exception!(
     ilqg_rs._core,
     EnvelopeViolation,

@@ -52,12 +52,7 @@ pub(crate) fn fit(
             (None, None) => None,
             (Some(rs), Some(rp)) => Some((
                 points_arg("reference_states", rs, &["T+1", "n"], &[Some(horizon + 1), Some(n)])?,
-                points_arg(
-                    "reference_points",
-                    rp,
-                    &["T+1", "P", "3"],
-                    &[Some(horizon + 1), Some(n_points), Some(3)],
-                )?,
+                points_arg("reference_points", rp, &["T+1", "P", "3"], &[Some(horizon + 1), Some(n_points), Some(3)])?,
             )),
             _ => return Err(value_error("reference_states/reference_points: give both or neither")),
         };
@@ -74,11 +69,7 @@ pub(crate) fn fit(
     } else {
         detach(py, || crate::regression::fit(&batch.view()?, cost_model, ridge, psd))?
     };
-    Ok(PyLocalModel {
-        inner: fitted.model,
-        cost_r2: Some(fitted.cost_r2),
-        cost_rmse: Some(fitted.cost_rmse),
-    })
+    Ok(PyLocalModel { inner: fitted.model, cost_r2: Some(fitted.cost_r2), cost_rmse: Some(fitted.cost_rmse) })
 }
 
 /// The KL-regularised backward pass at a given eta.
@@ -148,17 +139,12 @@ pub(crate) fn distance_cost<'py>(
         return Err(value_error(format!("v: expected a finite number >= 0, got {v}")));
     }
     if !(alpha.is_finite() && alpha > 0.0) {
-        return Err(value_error(format!(
-            "alpha: expected a positive finite number, got {alpha}"
-        )));
+        return Err(value_error(format!("alpha: expected a positive finite number, got {alpha}")));
     }
     let arr = as_array("d", d)?;
     let view = arr.as_array();
     if view.iter().any(|x| !x.is_finite() || *x < 0.0) {
         return Err(value_error("d: expected finite distances >= 0"));
     }
-    Ok(view
-        .mapv(|x| crate::distance_cost(x, v, alpha))
-        .into_pyarray(py)
-        .into_any())
+    Ok(view.mapv(|x| crate::distance_cost(x, v, alpha)).into_pyarray(py).into_any())
 }

@@ -101,10 +101,7 @@ impl PyUpdate {
 
     /// The fields as a dict (for pandas).
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py_json(
-            py,
-            &serde_json::to_string(&self.inner).expect("an update is plain values"),
-        )
+        py_json(py, &serde_json::to_string(&self.inner).expect("an update is plain values"))
     }
 
     fn __repr__(&self) -> String {
@@ -185,12 +182,7 @@ impl PyLearner {
         config.score = Score::parse(score)?;
         if let Some(t) = targets {
             let targets = points_arg("targets", t, &["P", "3"], &[None, Some(3)])?;
-            config.task = Some(TaskConfig {
-                v,
-                alpha,
-                exploration_distance,
-                ..TaskConfig::new(targets)
-            });
+            config.task = Some(TaskConfig { v, alpha, exploration_distance, ..TaskConfig::new(targets) });
         }
         if let Some(b) = bounds {
             config.bounds = Some(bounds_arg(b, config.u0.len())?);
@@ -203,17 +195,13 @@ impl PyLearner {
             Some(s) => count_arg("seed", s, 0)? as u64,
             None => random_seed(),
         };
-        Ok(Self {
-            inner: Learner::new(config)?,
-        })
+        Ok(Self { inner: Learner::new(config)? })
     }
 
     /// The controller to sample the next batch from (carrying the envelope, if any).
     #[getter]
     fn controller(&self) -> PyLinearGaussian {
-        PyLinearGaussian {
-            inner: self.inner.rollout_controller(),
-        }
+        PyLinearGaussian { inner: self.inner.rollout_controller() }
     }
     /// The safety envelope every controller handed out carries, or None.
     #[getter]
@@ -224,11 +212,7 @@ impl PyLearner {
     /// when the learner expects a batch.
     #[getter]
     fn candidates(&self) -> Vec<PyLinearGaussian> {
-        self.inner
-            .candidates()
-            .into_iter()
-            .map(|inner| PyLinearGaussian { inner })
-            .collect()
+        self.inner.candidates().into_iter().map(|inner| PyLinearGaussian { inner }).collect()
     }
     #[getter]
     fn epsilon(&self) -> f64 {
@@ -297,11 +281,7 @@ impl PyLearner {
     /// Target points (P, 3) of the "task" model, or None.
     #[getter]
     fn targets<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
-        self.config()
-            .task
-            .as_ref()
-            .map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3]))
-            .transpose()
+        self.config().task.as_ref().map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3])).transpose()
     }
     /// Action bounds as an (m, 2) array of [low, high] rows, or None; settable.
     #[getter]

@@ -38,10 +38,7 @@ fn local_model_from_arrays(
     let f = f.as_array();
     let shape = f.shape().to_vec();
     if shape.len() != 3 || shape[0] == 0 || shape[1] == 0 || shape[2] <= shape[1] {
-        return Err(value_error(format!(
-            "F: expected (T, n, n+m) with T, n, m >= 1, got {}",
-            format_shape(&shape)
-        )));
+        return Err(value_error(format!("F: expected (T, n, n+m) with T, n, m >= 1, got {}", format_shape(&shape))));
     }
     check_shape("F", &f, &["T", "n", "n+m"], &[None, None, None])?;
     let (horizon, n, nm) = (shape[0], shape[1], shape[2]);
@@ -94,11 +91,7 @@ impl PyLocalModel {
         x0_cov: &Bound<'_, PyAny>,
     ) -> PyResult<Self> {
         let inner = local_model_from_arrays(F, f, dyn_cov, cost_zz, cost_z, final_xx, final_x, x0_mean, x0_cov)?;
-        Ok(Self {
-            inner,
-            cost_r2: None,
-            cost_rmse: None,
-        })
+        Ok(Self { inner, cost_r2: None, cost_rmse: None })
     }
 
     /// Dynamics matrices F, (T, n, n+m).
@@ -170,22 +163,13 @@ impl PyLocalModel {
         let py = slf.py();
         let rebuild = py.import("ilqg_rs._core")?.getattr("_rebuild_local_model")?;
         let me = slf.get();
-        let stored = StoredModel {
-            model: &me.inner,
-            cost_r2: &me.cost_r2,
-            cost_rmse: &me.cost_rmse,
-        };
+        let stored = StoredModel { model: &me.inner, cost_r2: &me.cost_r2, cost_rmse: &me.cost_rmse };
         let state = serde_json::to_string(&stored).expect("a model is plain numbers");
         PyTuple::new(py, [rebuild, PyTuple::new(py, [state])?.into_any()])
     }
 
     fn __repr__(&self) -> String {
-        format!(
-            "LocalModel(T={}, n={}, m={})",
-            self.inner.horizon(),
-            self.inner.state_dim(),
-            self.inner.action_dim()
-        )
+        format!("LocalModel(T={}, n={}, m={})", self.inner.horizon(), self.inner.state_dim(), self.inner.action_dim())
     }
 
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
@@ -214,9 +198,5 @@ pub(crate) fn _rebuild_local_model(state: &Bound<'_, PyAny>) -> PyResult<PyLocal
     let (cost_r2, cost_rmse) = (quality("cost_r2")?, quality("cost_rmse")?);
     let inner =
         serde_json::from_value(serde_json::Value::Object(fields)).map_err(|e| value_error(format!("state: {e}")))?;
-    Ok(PyLocalModel {
-        inner,
-        cost_r2,
-        cost_rmse,
-    })
+    Ok(PyLocalModel { inner, cost_r2, cost_rmse })
 }
