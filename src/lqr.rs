@@ -232,22 +232,27 @@ pub fn backward_with(model: &LocalModel, kl: &[KlTerms], eta: f64) -> Result<Lin
 mod tests {
     use super::*;
 
-    /// Scalar system x' = a x + b u, cost 1/2 q x^2 at the end only, T = 1: the optimal
-    /// gain for eta -> 0 is K = -a/b (drive x_1 to 0), offset k = 0.
-    #[test]
-    fn scalar_one_step_lqr() {
-        let (a, b, q) = (0.9, 0.5, 2.0);
-        let model = LocalModel {
+    /// `x' = a x + b u` for one step, final cost `1/2 q x^2 + c x`, no stage cost.
+    fn scalar_model(a: f64, b: f64, q: f64, c: f64) -> LocalModel {
+        LocalModel {
             dyn_matrix: vec![DMatrix::from_row_slice(1, 2, &[a, b])],
             dyn_offset: vec![DVector::zeros(1)],
             dyn_cov: vec![DMatrix::zeros(1, 1)],
             cost_zz: vec![DMatrix::zeros(2, 2)],
             cost_z: vec![DVector::zeros(2)],
             final_xx: DMatrix::from_element(1, 1, q),
-            final_x: DVector::zeros(1),
+            final_x: DVector::from_element(1, c),
             x0_mean: DVector::zeros(1),
             x0_cov: DMatrix::zeros(1, 1),
-        };
+        }
+    }
+
+    /// Scalar system x' = a x + b u, cost 1/2 q x^2 at the end only, T = 1: the optimal
+    /// gain for eta -> 0 is K = -a/b (drive x_1 to 0), offset k = 0.
+    #[test]
+    fn scalar_one_step_lqr() {
+        let (a, b, q) = (0.9, 0.5, 2.0);
+        let model = scalar_model(a, b, q, 0.0);
         let prev = LinearGaussian::initial(1, 1, &DVector::zeros(1), 1.0).unwrap();
         let eta = 1e-9;
         let out = backward(&model, &prev, eta).unwrap();
@@ -261,17 +266,7 @@ mod tests {
 
     #[test]
     fn large_eta_returns_the_old_controller() {
-        let model = LocalModel {
-            dyn_matrix: vec![DMatrix::from_row_slice(1, 2, &[1.0, 1.0])],
-            dyn_offset: vec![DVector::zeros(1)],
-            dyn_cov: vec![DMatrix::zeros(1, 1)],
-            cost_zz: vec![DMatrix::zeros(2, 2)],
-            cost_z: vec![DVector::zeros(2)],
-            final_xx: DMatrix::from_element(1, 1, 1.0),
-            final_x: DVector::from_element(1, -3.0),
-            x0_mean: DVector::zeros(1),
-            x0_cov: DMatrix::zeros(1, 1),
-        };
+        let model = scalar_model(1.0, 1.0, 1.0, -3.0);
         let prev = LinearGaussian::initial(1, 1, &DVector::from_element(1, 0.7), 2.0).unwrap();
         let out = backward(&model, &prev, 1e14).unwrap();
         assert!((out.offsets[0][0] - 0.7).abs() < 1e-10);
@@ -280,17 +275,7 @@ mod tests {
 
     #[test]
     fn indefinite_cost_is_a_typed_error() {
-        let model = LocalModel {
-            dyn_matrix: vec![DMatrix::from_row_slice(1, 2, &[1.0, 1.0])],
-            dyn_offset: vec![DVector::zeros(1)],
-            dyn_cov: vec![DMatrix::zeros(1, 1)],
-            cost_zz: vec![DMatrix::zeros(2, 2)],
-            cost_z: vec![DVector::zeros(2)],
-            final_xx: DMatrix::from_element(1, 1, -1.0),
-            final_x: DVector::zeros(1),
-            x0_mean: DVector::zeros(1),
-            x0_cov: DMatrix::zeros(1, 1),
-        };
+        let model = scalar_model(1.0, 1.0, -1.0, 0.0);
         let prev = LinearGaussian::initial(1, 1, &DVector::zeros(1), 1.0).unwrap();
         assert_eq!(backward(&model, &prev, 0.5).unwrap_err(), CoreError::NotPositiveDefinite { step: 0, eta: 0.5 });
         assert!(backward(&model, &prev, 2.0).is_ok());

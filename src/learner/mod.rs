@@ -627,8 +627,7 @@ impl Learner {
         self.config.validate()?;
         let config = &self.config;
         let shape = (config.horizon, config.u0.len(), config.x0.len());
-        let check_controller = |name: &str, c: &LinearGaussian| {
-            let got = (c.horizon(), c.action_dim(), c.state_dim());
+        let check_shape = |name: &str, got: (usize, usize, usize)| {
             if got != shape {
                 return Err(shape_error(
                     name,
@@ -638,17 +637,9 @@ impl Learner {
             }
             Ok(())
         };
-        let check_model = |name: &str, model: &LocalModel| {
-            let got = (model.horizon(), model.action_dim(), model.state_dim());
-            if got != shape {
-                return Err(shape_error(
-                    name,
-                    format!("(T, m, n) = {shape:?} like the configuration"),
-                    format!("{got:?}"),
-                ));
-            }
-            Ok(())
-        };
+        let check_controller =
+            |name: &str, c: &LinearGaussian| check_shape(name, (c.horizon(), c.action_dim(), c.state_dim()));
+        let check_model = |name: &str, m: &LocalModel| check_shape(name, (m.horizon(), m.action_dim(), m.state_dim()));
         check_controller("controller", &self.controller)?;
         if self.controller.envelope.is_some() {
             return Err(invalid("controller", "the stored controller carries no envelope (the configuration does)"));
