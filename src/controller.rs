@@ -11,7 +11,7 @@ use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
-use crate::validate::{check_finite, check_matrix, check_symmetric, check_vector};
+use crate::validate::{check_finite, check_matrix, check_size, check_symmetric, check_vector};
 
 /// `u_t ~ N(K_t x_t + k_t, S_t)` for `t = 0..T-1`.
 ///
@@ -206,6 +206,7 @@ impl LinearGaussian {
             return Err(crate::error::invalid("cov_ini", format!("expected a positive finite number, got {cov_ini}")));
         }
         let m = u0.len();
+        check_size("horizon", &[horizon, m * (state_dim + 3 * m + 1) + 1])?;
         Self::new(
             vec![DMatrix::zeros(m, state_dim); horizon],
             vec![u0.clone(); horizon],
@@ -215,6 +216,13 @@ impl LinearGaussian {
 
     pub fn horizon(&self) -> usize {
         self.gains.len()
+    }
+    /// Every number the controller stores (for finiteness checks).
+    pub(crate) fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        let mats = self.gains.iter().chain(&self.cov).chain(&self.sqrt_cov).chain(&self.precision);
+        mats.flat_map(|m| m.iter().copied())
+            .chain(self.offsets.iter().flat_map(|v| v.iter().copied()))
+            .chain(self.log_det_cov.iter().copied())
     }
     pub fn state_dim(&self) -> usize {
         self.gains[0].ncols()

@@ -27,6 +27,11 @@ pub enum CoreError {
     Envelope { joint: usize, value: f64, allowed: (f64, f64) },
     /// The learner was called out of order (e.g. `tell` while candidates await evaluation).
     Protocol { message: String },
+    /// A result is not finite in float64 (inputs so large that their squares overflow).
+    Overflow { what: String },
+    /// An allocation of `values` numbers for `name`, beyond the `limit` the core allocates at
+    /// once (checked before allocating: a process that asked for it would abort).
+    TooLarge { name: String, values: u128, limit: usize },
 }
 
 impl fmt::Display for CoreError {
@@ -59,6 +64,12 @@ impl fmt::Display for CoreError {
                 write!(f, "safety envelope: joint {joint}: command {value} outside the allowed [{lo}, {hi}]")
             }
             CoreError::Protocol { message } => write!(f, "{message}"),
+            CoreError::Overflow { what } => {
+                write!(f, "{what}: the result overflows float64 (NaN or Inf); the inputs are too large, rescale them")
+            }
+            CoreError::TooLarge { name, values, limit } => {
+                write!(f, "{name}: needs {values} numbers, more than the {limit} the core allocates at once")
+            }
         }
     }
 }
@@ -70,6 +81,10 @@ pub type Result<T> = std::result::Result<T, CoreError>;
 /// Shorthand for a shape error.
 pub(crate) fn shape_error(name: &str, expected: String, got: String) -> CoreError {
     CoreError::Shape { name: name.to_string(), expected, got }
+}
+
+pub(crate) fn overflow(what: impl Into<String>) -> CoreError {
+    CoreError::Overflow { what: what.into() }
 }
 
 pub(crate) fn invalid(name: &str, message: impl Into<String>) -> CoreError {

@@ -20,6 +20,7 @@ use crate::controller::LinearGaussian;
 use crate::dense::{dot, frobenius_dot, gemm, mul_into, mul_tr_into, mul_vec_into, symmetrize};
 use crate::error::Result;
 use crate::model::LocalModel;
+use crate::validate::check_result;
 
 /// Means `(T+1, n)` and covariances `(T+1, n, n)` of the state marginals under `controller`.
 ///
@@ -36,6 +37,8 @@ pub fn state_marginals(model: &LocalModel, controller: &LinearGaussian) -> Resul
         ws.step(model, controller, t, &mut mean, &mut cov);
     }
     marginals.push((mean, cov));
+    let values = marginals.iter().flat_map(|(mean, cov)| mean.iter().chain(cov.iter()).copied());
+    check_result("state marginals", values)?;
     Ok(marginals)
 }
 
@@ -73,6 +76,7 @@ pub fn kl_divergence(new: &LinearGaussian, prev: &LinearGaussian, model: &LocalM
         total += 0.5 * (trace_cov - m as f64 + prev.log_det_cov[t] - new.log_det_cov[t] + mean_term + gain_term);
         ws.step(model, new, t, &mut mean, &mut cov);
     }
+    check_result("KL divergence", [total])?;
     Ok(total.max(0.0))
 }
 
@@ -157,7 +161,9 @@ pub fn expected_cost(model: &LocalModel, controller: &LinearGaussian) -> Result<
         total += quadratic_expectation(&model.cost_zz[t], &model.cost_z[t], &z_mean, &z_cov);
     }
     let (mean, cov) = &marginals[model.horizon()];
-    Ok(total + quadratic_expectation(&model.final_xx, &model.final_x, mean, cov))
+    let total = total + quadratic_expectation(&model.final_xx, &model.final_x, mean, cov);
+    check_result("expected cost", [total])?;
+    Ok(total)
 }
 
 /// `E[1/2 y'Hy + b'y]` for `y ~ N(mean, cov)`.

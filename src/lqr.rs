@@ -19,6 +19,7 @@ use crate::controller::LinearGaussian;
 use crate::dense::{cholesky_solve, dot, gemm, mul_into, symmetrize, tr_mul_into, tr_mul_vec_into};
 use crate::error::{CoreError, Result};
 use crate::model::LocalModel;
+use crate::validate::check_result;
 
 /// One backward step's result: the new controller's step `t` and the value function at `t`.
 pub struct Step {
@@ -225,7 +226,9 @@ pub fn backward_with(model: &LocalModel, kl: &[KlTerms], eta: f64) -> Result<Lin
     gains.reverse();
     offsets.reverse();
     factors.reverse();
-    Ok(LinearGaussian::from_precision_factors(gains, offsets, factors))
+    let controller = LinearGaussian::from_precision_factors(gains, offsets, factors);
+    check_result("backward pass", controller.values())?;
+    Ok(controller)
 }
 
 #[cfg(test)]

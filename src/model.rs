@@ -111,6 +111,17 @@ impl LocalModel {
     pub fn horizon(&self) -> usize {
         self.dyn_matrix.len()
     }
+    /// Every number the model stores (for finiteness checks).
+    pub(crate) fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        let mats = self.dyn_matrix.iter().chain(&self.dyn_cov).chain(&self.cost_zz);
+        let vecs = self.dyn_offset.iter().chain(&self.cost_z);
+        mats.flat_map(|m| m.iter().copied())
+            .chain(vecs.flat_map(|v| v.iter().copied()))
+            .chain(self.final_xx.iter().copied())
+            .chain(self.final_x.iter().copied())
+            .chain(self.x0_mean.iter().copied())
+            .chain(self.x0_cov.iter().copied())
+    }
     pub fn state_dim(&self) -> usize {
         self.dyn_matrix[0].nrows()
     }

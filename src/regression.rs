@@ -30,7 +30,7 @@ use crate::batch::Batch;
 use crate::dense::{self, symmetrize};
 use crate::error::{invalid, CoreError, Result};
 use crate::model::LocalModel;
-use crate::validate::check_finite;
+use crate::validate::{check_finite, check_result};
 
 /// Directions whose sample variance is below this fraction of the largest are dropped.
 const RELATIVE_VARIANCE_FLOOR: f64 = 1e-10;
@@ -288,6 +288,20 @@ fn check_ridge_and_samples(batch: &Batch, ridge: f64) -> Result<()> {
     if batch.n_samples < 2 {
         return Err(CoreError::TooFewSamples { what: "the dynamics fit".into(), needed: 2, got: batch.n_samples });
     }
+    // Without exploration there is nothing to regress the dynamics on (every column would be
+    // dropped as constant and the model would say that actions do nothing).
+    for t in 0..batch.horizon {
+        let first = batch.action(0, t);
+        if (1..batch.n_samples).all(|i| batch.action(i, t) == first) {
+            return Err(invalid(
+                "actions",
+                format!(
+                    "every sample has the same action at step {t}: the batch has no exploration to fit \
+                     (sampled without noise, or with a zero covariance?)"
+                ),
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -315,22 +329,7 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
         x0_mean,
         x0_cov,
     };
-    for (name, values) in [
-        ("fitted dynamics", model.dyn_matrix.iter().flat_map(|a| a.iter()).copied().collect::<Vec<_>>()),
-        (
-            "fitted cost",
-            model
-                .cost_zz
-                .iter()
-                .flat_map(|a| a.iter())
-                .chain(model.final_xx.iter())
-                .chain(model.final_x.iter())
-                .copied()
-                .collect(),
-        ),
-    ] {
-        check_finite(name, &values)?;
-    }
+    check_result("fit", model.values().chain(cost_r2.iter().copied()).chain(cost_rmse.iter().copied()))?;
     Ok(Fit { model, cost_r2, cost_rmse })
 }
 
@@ -343,7 +342,8 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
 /// 1e-4 degree; an absolute ridge would shrink the model as the exploration shrinks.
 ///
 /// # Errors
-/// `TooFewSamples` when the kept columns are collinear and `ridge = 0`.
+/// `TooFewSamples` when the kept columns are collinear and `ridge = 0`; `Overflow` when the
+/// centred samples' squares overflow float64.
 pub fn fit_dynamics_step(
     z: &DMatrix<f64>,
     y: &DMatrix<f64>,
@@ -353,6 +353,8 @@ pub fn fit_dynamics_step(
     let (z_mean, zc) = centre(z);
     let (y_mean, yc) = centre(y);
     let full_gram = dense::gram(&zc);
+    // An overflowing column would be dropped as if constant: refuse it instead.
+    check_result("dynamics fit", full_gram.iter().chain(yc.iter()).copied())?;
     let largest = full_gram.diagonal().max();
     let kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest).collect();
     let zk = DMatrix::from_fn(samples, kept.len(), |i, j| zc[(i, kept[j])]);
@@ -416,8 +418,10 @@ pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool
     let mut fitted = DVector::zeros(samples);
     dense::mul_vec_into(&phi, beta.as_slice(), fitted.as_mut_slice());
     let residual = &cc - fitted;
-    let ss_res = residual.norm_squared();
-    let ss_tot = cc.norm_squared();
+    // Sums of squares relative to the largest centred cost: finite for any finite costs.
+    let scale = cc.amax().max(f64::MIN_POSITIVE);
+    let ss_res = (&residual / scale).norm_squared();
+    let ss_tot = (&cc / scale).norm_squared();
     let r2 = if ss_tot > 0.0 {
         1.0 - ss_res / ss_tot
     } else if ss_res == 0.0 {
@@ -425,7 +429,7 @@ pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool
     } else {
         0.0
     };
-    let rmse = (ss_res / samples as f64).sqrt();
+    let rmse = scale * (ss_res / samples as f64).sqrt();
 
     let grad_w = beta.rows(0, rank).into_owned();
     let mut hess_w = DMatrix::zeros(rank, rank);

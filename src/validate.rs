@@ -11,6 +11,29 @@ use crate::error::{shape_error, CoreError, Result};
 /// Relative tolerance for the symmetry check of covariances given as input.
 const SYMMETRY_TOLERANCE: f64 = 1e-8;
 
+/// The most numbers one allocation of the core may hold (2 GiB of float64): sizes that come
+/// from arguments rather than from arrays (a horizon, a sample count) are checked against it
+/// before anything is allocated.
+pub const MAX_VALUES: usize = 1 << 28;
+
+/// The product of `dims`, or `TooLarge` when it exceeds [`MAX_VALUES`].
+pub(crate) fn check_size(name: &str, dims: &[usize]) -> Result<usize> {
+    let values = dims.iter().fold(1u128, |acc, &d| acc.saturating_mul(d as u128));
+    if values > MAX_VALUES as u128 {
+        return Err(CoreError::TooLarge { name: name.to_string(), values, limit: MAX_VALUES });
+    }
+    Ok(values as usize)
+}
+
+/// `Overflow` unless every value is finite (for results: inputs were finite).
+pub(crate) fn check_result(what: &str, values: impl IntoIterator<Item = f64>) -> Result<()> {
+    if values.into_iter().all(f64::is_finite) {
+        Ok(())
+    } else {
+        Err(crate::error::overflow(what))
+    }
+}
+
 /// `NonFinite` unless every value is finite.
 pub(crate) fn check_finite(name: &str, values: &[f64]) -> Result<()> {
     if values.iter().all(|v| v.is_finite()) {

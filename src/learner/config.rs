@@ -12,7 +12,7 @@ use crate::envelope::SafetyEnvelope;
 use crate::error::{invalid, Result};
 use crate::regression::CostModel;
 use crate::serialize;
-use crate::validate::{check_finite, check_non_negative, check_positive};
+use crate::validate::{check_finite, check_non_negative, check_positive, check_size};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -250,6 +250,10 @@ impl Config {
         if self.n_samples < 2 {
             return Err(invalid("n_samples", format!("expected at least 2, got {}", self.n_samples)));
         }
+        // Sizes from arguments, checked before the controller and the noise are allocated.
+        let (n, m) = (self.x0.len(), self.u0.len());
+        check_size("horizon", &[self.horizon, m * (n + 3 * m + 1) + 1])?;
+        check_size("n_samples", &[self.n_samples, self.horizon, m])?;
         check_positive("cov_ini", self.cov_ini)?;
         check_positive("epsilon", self.epsilon_ini)?;
         check_non_negative("ridge", self.ridge)?;

@@ -37,7 +37,7 @@ use crate::kl::expected_cost;
 use crate::lqr::KlTerms;
 use crate::model::LocalModel;
 use crate::regression::{fit, fit_task, CostModel, Fit, TaskData};
-use crate::validate::{check_finite, check_positive};
+use crate::validate::{check_finite, check_positive, check_size};
 
 mod bounded;
 pub mod config;
@@ -205,11 +205,14 @@ impl Learner {
     }
 
     /// `count x T x m` standard normal numbers, C-order, reproducible from the seed.
-    pub fn sample_noise(&mut self, count: usize) -> Vec<f64> {
+    ///
+    /// # Errors
+    /// `TooLarge` when `count x T x m` exceeds what the core allocates at once.
+    pub fn sample_noise(&mut self, count: usize) -> Result<Vec<f64>> {
+        let len = check_size("count", &[count, self.config.horizon, self.action_dim()])?;
         let mut rng = StdRng::seed_from_u64(mix(self.config.seed, self.draws));
         self.draws += 1;
-        let len = count * self.config.horizon * self.action_dim();
-        (0..len).map(|_| StandardNormal.sample(&mut rng)).collect()
+        Ok((0..len).map(|_| StandardNormal.sample(&mut rng)).collect())
     }
 
     /// Takes a batch sampled from [`Learner::controller`] and updates the controller.
@@ -750,7 +753,7 @@ mod tests {
         noise: bool,
     ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let (horizon, n) = (learner.config.horizon, learner.state_dim());
-        let eps = if noise { learner.sample_noise(count) } else { vec![0.0; count * horizon * n] };
+        let eps = if noise { learner.sample_noise(count).unwrap() } else { vec![0.0; count * horizon * n] };
         let ctrl = &learner.controller;
         let mut states = Vec::new();
         let mut actions = Vec::new();
@@ -843,7 +846,7 @@ mod tests {
             learner.tell(&batch, None).unwrap();
             let mut restored = Learner::from_json(&learner.to_json()).unwrap();
             assert_eq!(restored, learner);
-            assert_eq!(restored.sample_noise(3), learner.sample_noise(3));
+            assert_eq!(restored.sample_noise(3).unwrap(), learner.sample_noise(3).unwrap());
         }
     }
 

@@ -7,7 +7,10 @@
 
 use nalgebra::{DMatrix, DVector};
 use numpy::ndarray::{Array1, Array2, Array3, ArrayViewD, Axis};
-use numpy::{AllowTypeChange, IntoPyArray, PyArrayLikeDyn, PyArrayMethods};
+use numpy::{
+    AllowTypeChange, IntoPyArray, PyArrayDescrMethods, PyArrayLikeDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
@@ -16,9 +19,25 @@ use crate::batch::Batch;
 
 pub(crate) type Array<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 
-/// Converts an argument to a float64 array, naming it when that fails.
+/// Converts an argument to a float64 array, naming it when that fails. Only real numbers pass:
+/// NumPy would drop the imaginary part of a complex array with a mere warning, and object
+/// arrays hold anything.
 pub(crate) fn as_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Array<'py>> {
-    obj.extract::<Array<'py>>()
+    let py = obj.py();
+    let array = match obj.cast::<PyUntypedArray>() {
+        Ok(array) => array.clone(),
+        Err(_) => py
+            .import("numpy")?
+            .call_method1("asarray", (obj,))
+            .and_then(|a| Ok(a.cast_into::<PyUntypedArray>()?))
+            .map_err(|_| value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj))))?,
+    };
+    let dtype = array.dtype();
+    if !matches!(dtype.kind(), b'f' | b'i' | b'u' | b'b') {
+        return Err(value_error(format!("{name}: expected an array of real numbers, got dtype {dtype}")));
+    }
+    array
+        .extract::<Array<'py>>()
         .map_err(|_| value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj))))
 }
 

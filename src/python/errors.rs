@@ -1,7 +1,7 @@
 //! The exception classes of `ilqg_rs._core`, and the one conversion from core errors to them.
 
 use pyo3::create_exception;
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::error::CoreError;
@@ -20,8 +20,9 @@ create_exception!(
     "A command outside the safety envelope was refused, or no command is allowed (attributes: joint, value, allowed)."
 );
 
-/// Each core error becomes one Python exception: `ValueError` for bad input, the classes above
-/// for the method's own failures, `RuntimeError` for a learner called out of order.
+/// Each core error becomes one Python exception: `ValueError` for bad input (and results that
+/// overflow float64), the classes above for the method's own failures, `RuntimeError` for a
+/// learner called out of order, `MemoryError` for a size beyond what the core allocates.
 impl From<CoreError> for PyErr {
     fn from(err: CoreError) -> PyErr {
         let message = err.to_string();
@@ -48,7 +49,9 @@ impl From<CoreError> for PyErr {
             | CoreError::NonFinite { .. }
             | CoreError::Invalid { .. }
             | CoreError::BadCovariance { .. }
-            | CoreError::TooFewSamples { .. } => PyValueError::new_err(message),
+            | CoreError::TooFewSamples { .. }
+            | CoreError::Overflow { .. } => PyValueError::new_err(message),
+            CoreError::TooLarge { .. } => PyMemoryError::new_err(message),
         }
     }
 }

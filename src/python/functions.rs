@@ -146,5 +146,9 @@ pub(crate) fn distance_cost<'py>(
     if view.iter().any(|x| !x.is_finite() || *x < 0.0) {
         return Err(value_error("d: expected finite distances >= 0"));
     }
-    Ok(view.mapv(|x| crate::distance_cost(x, v, alpha)).into_pyarray(py).into_any())
+    let costs = view.mapv(|x| crate::distance_cost(x, v, alpha));
+    if costs.iter().any(|c| !c.is_finite()) {
+        return Err(value_error("d: l(d) overflows float64 (d above about 1e154); rescale the distances"));
+    }
+    Ok(costs.into_pyarray(py).into_any())
 }

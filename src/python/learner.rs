@@ -2,7 +2,10 @@
 //!
 //! The binding passes on what the user gave; the defaults are the core's ([`Config::new`]).
 
+use std::sync::{Mutex, MutexGuard, PoisonError};
+
 use pyo3::prelude::*;
+use pyo3::sync::MutexExt;
 use pyo3::types::{PyDict, PyTuple};
 
 use super::controller::PyLinearGaussian;
@@ -115,9 +118,12 @@ impl PyUpdate {
 }
 
 /// Iteration state of the method: controller, epsilon, eta and the step rule's memory.
-#[pyclass(name = "Learner", module = "ilqg_rs._core", subclass)]
+///
+/// Behind a mutex: calls from several threads are served one at a time (a thread that waits
+/// for the learner releases the GIL, so the one computing can finish).
+#[pyclass(name = "Learner", module = "ilqg_rs._core", subclass, frozen)]
 pub struct PyLearner {
-    inner: Learner,
+    inner: Mutex<Learner>,
 }
 
 #[pymethods]
@@ -195,157 +201,160 @@ impl PyLearner {
             Some(s) => count_arg("seed", s, 0)? as u64,
             None => random_seed(),
         };
-        Ok(Self { inner: Learner::new(config)? })
+        Ok(Self { inner: Mutex::new(Learner::new(config)?) })
     }
 
     /// The controller to sample the next batch from (carrying the envelope, if any).
     #[getter]
-    fn controller(&self) -> PyLinearGaussian {
-        PyLinearGaussian { inner: self.inner.rollout_controller() }
+    fn controller(&self, py: Python<'_>) -> PyLinearGaussian {
+        PyLinearGaussian { inner: self.lock(py).rollout_controller() }
     }
     /// The safety envelope every controller handed out carries, or None.
     #[getter]
-    fn envelope(&self) -> Option<PySafetyEnvelope> {
-        self.config().envelope.clone().map(|inner| PySafetyEnvelope { inner })
+    fn envelope(&self, py: Python<'_>) -> Option<PySafetyEnvelope> {
+        self.config(py, |c| c.envelope.clone()).map(|inner| PySafetyEnvelope { inner })
     }
     /// Controllers to run noise-free and pass to evaluate() (line search), in order; empty
     /// when the learner expects a batch.
     #[getter]
-    fn candidates(&self) -> Vec<PyLinearGaussian> {
-        self.inner.candidates().into_iter().map(|inner| PyLinearGaussian { inner }).collect()
+    fn candidates(&self, py: Python<'_>) -> Vec<PyLinearGaussian> {
+        self.lock(py).candidates().into_iter().map(|inner| PyLinearGaussian { inner }).collect()
     }
     #[getter]
-    fn epsilon(&self) -> f64 {
-        self.inner.epsilon()
+    fn epsilon(&self, py: Python<'_>) -> f64 {
+        self.lock(py).epsilon()
     }
     #[getter]
-    fn eta(&self) -> Option<f64> {
-        self.inner.eta()
+    fn eta(&self, py: Python<'_>) -> Option<f64> {
+        self.lock(py).eta()
     }
     #[getter]
-    fn iteration(&self) -> usize {
-        self.inner.iteration()
+    fn iteration(&self, py: Python<'_>) -> usize {
+        self.lock(py).iteration()
     }
     #[getter]
-    fn seed(&self) -> u64 {
-        self.config().seed
+    fn seed(&self, py: Python<'_>) -> u64 {
+        self.config(py, |c| c.seed)
     }
     #[getter]
-    fn horizon(&self) -> usize {
-        self.config().horizon
+    fn horizon(&self, py: Python<'_>) -> usize {
+        self.config(py, |c| c.horizon)
     }
     #[getter]
-    fn n_samples(&self) -> usize {
-        self.config().n_samples
+    fn n_samples(&self, py: Python<'_>) -> usize {
+        self.config(py, |c| c.n_samples)
     }
     #[getter]
-    fn cov_ini(&self) -> f64 {
-        self.config().cov_ini
+    fn cov_ini(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.cov_ini)
     }
     #[getter]
-    fn epsilon_ini(&self) -> f64 {
-        self.config().epsilon_ini
+    fn epsilon_ini(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.epsilon_ini)
     }
     #[getter]
-    fn step_rule(&self) -> &'static str {
-        self.config().step_rule.name()
+    fn step_rule(&self, py: Python<'_>) -> &'static str {
+        self.config(py, |c| c.step_rule.name())
     }
     #[getter]
-    fn cost_model(&self) -> &'static str {
-        self.config().cost_model.name()
+    fn cost_model(&self, py: Python<'_>) -> &'static str {
+        self.config(py, |c| c.cost_model.name())
     }
     #[getter]
-    fn ridge(&self) -> f64 {
-        self.config().ridge
+    fn ridge(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.ridge)
     }
     #[getter]
-    fn psd(&self) -> bool {
-        self.config().psd
+    fn psd(&self, py: Python<'_>) -> bool {
+        self.config(py, |c| c.psd)
     }
     #[getter]
-    fn margin(&self) -> f64 {
-        self.config().margin
+    fn margin(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.margin)
     }
     #[getter]
-    fn line_search_factors(&self) -> Vec<f64> {
-        self.config().search_factors.clone()
+    fn line_search_factors(&self, py: Python<'_>) -> Vec<f64> {
+        self.config(py, |c| c.search_factors.clone())
     }
     #[getter]
-    fn line_search_grow(&self) -> f64 {
-        self.config().search_grow
+    fn line_search_grow(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.search_grow)
     }
     #[getter]
-    fn score(&self) -> &'static str {
-        self.config().score.name()
+    fn score(&self, py: Python<'_>) -> &'static str {
+        self.config(py, |c| c.score.name())
     }
     /// Target points (P, 3) of the "task" model, or None.
     #[getter]
     fn targets<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
-        self.config().task.as_ref().map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3])).transpose()
+        let task = self.config(py, |c| c.task.clone());
+        task.map(|t| shaped_array(py, t.targets.clone(), &[t.n_points(), 3])).transpose()
     }
     /// Action bounds as an (m, 2) array of [low, high] rows, or None; settable.
     #[getter]
     fn bounds<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
-        let rows = |(low, high): &(Vec<f64>, Vec<f64>)| {
-            let values = low.iter().zip(high).flat_map(|(l, h)| [*l, *h]).collect();
+        let rows = |(low, high): (Vec<f64>, Vec<f64>)| {
+            let values = low.iter().zip(&high).flat_map(|(l, h)| [*l, *h]).collect();
             shaped_array(py, values, &[low.len(), 2])
         };
-        self.config().bounds.as_ref().map(rows).transpose()
+        self.config(py, |c| c.bounds.clone()).map(rows).transpose()
     }
     #[setter]
-    fn set_bounds(&mut self, bounds: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        let bounds = bounds.map(|b| bounds_arg(b, self.inner.action_dim())).transpose()?;
-        Ok(self.inner.set_bounds(bounds)?)
+    fn set_bounds(&self, py: Python<'_>, bounds: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let mut learner = self.lock(py);
+        let bounds = bounds.map(|b| bounds_arg(b, learner.action_dim())).transpose()?;
+        Ok(learner.set_bounds(bounds)?)
     }
     #[getter]
-    fn bound_margin(&self) -> f64 {
-        self.config().bound_margin
+    fn bound_margin(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.bound_margin)
     }
     /// v of the distance cost l(d) = d^2 + v log(d^2 + alpha) known to the "task" model.
     #[getter]
-    fn v(&self) -> Option<f64> {
-        self.config().task.as_ref().map(|t| t.v)
+    fn v(&self, py: Python<'_>) -> Option<f64> {
+        self.config(py, |c| c.task.as_ref().map(|t| t.v))
     }
     #[getter]
-    fn alpha(&self) -> Option<f64> {
-        self.config().task.as_ref().map(|t| t.alpha)
+    fn alpha(&self, py: Python<'_>) -> Option<f64> {
+        self.config(py, |c| c.task.as_ref().map(|t| t.alpha))
     }
     #[getter]
-    fn exploration_distance(&self) -> Option<f64> {
-        self.config().task.as_ref().map(|t| t.exploration_distance)
+    fn exploration_distance(&self, py: Python<'_>) -> Option<f64> {
+        self.config(py, |c| c.task.as_ref().map(|t| t.exploration_distance))
     }
     #[getter]
-    fn state_dim(&self) -> usize {
-        self.inner.state_dim()
+    fn state_dim(&self, py: Python<'_>) -> usize {
+        self.lock(py).state_dim()
     }
     #[getter]
-    fn action_dim(&self) -> usize {
-        self.inner.action_dim()
+    fn action_dim(&self, py: Python<'_>) -> usize {
+        self.lock(py).action_dim()
     }
     #[getter]
     fn x0<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
-        vector_array(py, self.config().x0.as_slice())
+        vector_array(py, self.config(py, |c| c.x0.as_slice().to_vec()).as_slice())
     }
     #[getter]
     fn u0<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
-        vector_array(py, self.config().u0.as_slice())
+        vector_array(py, self.config(py, |c| c.u0.as_slice().to_vec()).as_slice())
     }
     /// Noise-free cost of the current controller (line search), once measured.
     #[getter]
-    fn baseline_cost(&self) -> Option<f64> {
-        self.inner.baseline_cost()
+    fn baseline_cost(&self, py: Python<'_>) -> Option<f64> {
+        self.lock(py).baseline_cost()
     }
 
     /// Standard normal noise (count, T, m) for a batch, reproducible from the seed (count
     /// defaults to n_samples); each call draws a new, independent block.
     #[pyo3(signature = (count = None))]
-    fn sample_noise<'py>(&mut self, py: Python<'py>, count: Option<i64>) -> PyResult<Bound<'py, PyAny>> {
+    fn sample_noise<'py>(&self, py: Python<'py>, count: Option<i64>) -> PyResult<Bound<'py, PyAny>> {
+        let mut learner = self.lock(py);
         let count = match count {
             Some(c) => count_arg("count", c, 0)?,
-            None => self.config().n_samples,
+            None => learner.config().n_samples,
         };
-        let (horizon, m) = (self.config().horizon, self.inner.action_dim());
-        let values = self.inner.sample_noise(count);
+        let (horizon, m) = (learner.config().horizon, learner.action_dim());
+        let values = learner.sample_noise(count)?;
         shaped_array(py, values, &[count, horizon, m])
     }
 
@@ -353,16 +362,17 @@ impl PyLearner {
     /// and for the "task" model tool_points (N, T+1, P, 3).
     #[pyo3(signature = (states, actions, costs, tool_points = None))]
     fn tell(
-        &mut self,
+        &self,
         py: Python<'_>,
         states: &Bound<'_, PyAny>,
         actions: &Bound<'_, PyAny>,
         costs: &Bound<'_, PyAny>,
         tool_points: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyUpdate> {
-        let dims = (self.config().horizon, self.inner.state_dim(), self.inner.action_dim());
+        let mut learner = self.lock(py);
+        let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
         let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
-        let points = match (tool_points, self.task_points()) {
+        let points = match (tool_points, task_points(&learner)) {
             (Some(obj), Some(p)) => Some(points_arg(
                 "tool_points",
                 obj,
@@ -371,27 +381,28 @@ impl PyLearner {
             )?),
             _ => None,
         };
-        let inner = &mut self.inner;
-        Ok(detach(py, || inner.tell(&batch.view()?, points.as_deref()))?.into())
+        let learner: &mut Learner = &mut learner;
+        Ok(detach(py, || learner.tell(&batch.view()?, points.as_deref()))?.into())
     }
 
     /// Noise-free costs (C, T+1) of the first C candidates; completes a line search iteration.
     /// The "task" model also needs their states (C, T+1, n) and tool_points (C, T+1, P, 3).
     #[pyo3(signature = (costs, states = None, tool_points = None))]
     fn evaluate(
-        &mut self,
+        &self,
         py: Python<'_>,
         costs: &Bound<'_, PyAny>,
         states: Option<&Bound<'_, PyAny>>,
         tool_points: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyUpdate> {
-        let width = self.config().horizon + 1;
+        let mut learner = self.lock(py);
+        let width = learner.config().horizon + 1;
         let c = as_array("costs", costs)?;
         check_shape("costs", &c.as_array(), &["C", "T+1"], &[None, Some(width)])?;
         let count = c.as_array().shape()[0];
         let values: Vec<f64> = c.as_array().iter().copied().collect();
-        let n = self.inner.state_dim();
-        let rollouts = match (states, tool_points, self.task_points()) {
+        let n = learner.state_dim();
+        let rollouts = match (states, tool_points, task_points(&learner)) {
             (Some(s), Some(p), Some(n_points)) => Some((
                 points_arg("states", s, &["C", "T+1", "n"], &[Some(count), Some(width), Some(n)])?,
                 points_arg(
@@ -403,15 +414,16 @@ impl PyLearner {
             )),
             _ => None,
         };
-        let inner = &mut self.inner;
+        let learner: &mut Learner = &mut learner;
         let rollouts = rollouts.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
-        Ok(detach(py, || inner.evaluate(&values, count, rollouts))?.into())
+        Ok(detach(py, || learner.evaluate(&values, count, rollouts))?.into())
     }
 
     /// Whether the noise-free costs (C, T+1) of the first C candidates suffice: all are
     /// evaluated, or the score rose again after an improvement (smaller steps would not win).
-    fn evaluation_complete(&self, costs: &Bound<'_, PyAny>) -> PyResult<bool> {
-        let width = self.config().horizon + 1;
+    fn evaluation_complete(&self, py: Python<'_>, costs: &Bound<'_, PyAny>) -> PyResult<bool> {
+        let learner = self.lock(py);
+        let width = learner.config().horizon + 1;
         let c = as_array("costs", costs)?;
         let view = c.as_array();
         let count = if view.ndim() == 2 && view.shape()[0] == 0 {
@@ -421,66 +433,81 @@ impl PyLearner {
             view.shape()[0]
         };
         let values: Vec<f64> = view.iter().copied().collect();
-        Ok(self.inner.evaluation_complete(&values, count)?)
+        Ok(learner.evaluation_complete(&values, count)?)
     }
 
     /// Noise-free rollout of the current controller kept by the "task" model:
     /// (states (T+1, n), tool points (T+1, P, 3)), or None.
     #[getter]
     fn reference<'py>(&self, py: Python<'py>) -> PyResult<Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>> {
-        let (Some(r), Some(p)) = (self.inner.reference(), self.task_points()) else {
-            return Ok(None);
-        };
-        let width = self.config().horizon + 1;
+        let learner = self.lock(py);
+        let (Some(r), Some(p)) = (learner.reference(), task_points(&learner)) else { return Ok(None) };
+        let width = learner.config().horizon + 1;
         Ok(Some((
-            shaped_array(py, r.states.clone(), &[width, self.inner.state_dim()])?,
+            shaped_array(py, r.states.clone(), &[width, learner.state_dim()])?,
             shaped_array(py, r.points.clone(), &[width, p, 3])?,
         )))
     }
 
     fn __getnewargs__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
-        PyTuple::new(py, [vector_array(py, self.config().x0.as_slice())])
+        PyTuple::new(py, [self.x0(py)])
     }
 
     /// The whole state as a dict of plain values (numbers, lists, strings), versioned: JSON as
     /// it is, exact when read back.
     fn __getstate__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        Ok(py_json(py, &self.inner.to_json())?.cast_into::<PyDict>()?)
+        let json = self.lock(py).to_json();
+        Ok(py_json(py, &json)?.cast_into::<PyDict>()?)
     }
 
     /// Takes a state of `__getstate__` (or its JSON text); every field is checked.
-    fn __setstate__(&mut self, state: &Bound<'_, PyAny>) -> PyResult<()> {
-        self.inner = from_state(state)?;
+    fn __setstate__(&self, py: Python<'_>, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let restored = from_state(state)?;
+        *self.lock(py) = restored;
         Ok(())
     }
 
-    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
-        other.cast::<PyLearner>().is_ok_and(|o| o.borrow().inner == self.inner)
+    fn __eq__(&self, py: Python<'_>, other: &Bound<'_, PyAny>) -> bool {
+        let Ok(other) = other.cast::<PyLearner>() else { return false };
+        if std::ptr::eq(self, other.get()) {
+            return true; // one mutex: locking it twice would wait for ever
+        }
+        let mine = self.lock(py).clone();
+        let theirs = other.get().lock(py);
+        *theirs == mine
     }
 
-    fn __repr__(&self) -> String {
-        let c = self.config();
+    fn __repr__(&self, py: Python<'_>) -> String {
+        let learner = self.lock(py);
+        let c = learner.config();
         format!(
             "Learner(n={}, m={}, horizon={}, n_samples={}, step_rule='{}', cost_model='{}', iteration={}, epsilon={:.3e})",
-            self.inner.state_dim(),
-            self.inner.action_dim(),
+            learner.state_dim(),
+            learner.action_dim(),
             c.horizon,
             c.n_samples,
             c.step_rule.name(),
             c.cost_model.name(),
-            self.inner.iteration(),
-            self.inner.epsilon()
+            learner.iteration(),
+            learner.epsilon()
         )
     }
 }
 
 impl PyLearner {
-    fn config(&self) -> &Config {
-        self.inner.config()
+    /// The learner, once no other thread holds it (waiting without the GIL).
+    fn lock(&self, py: Python<'_>) -> MutexGuard<'_, Learner> {
+        // The core does not panic, so a poisoned lock still holds a consistent learner.
+        self.inner.lock_py_attached(py).unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// Number of tool points of the "task" model's targets (None for the other models).
-    fn task_points(&self) -> Option<usize> {
-        self.config().task_model().map(|t| t.n_points())
+    /// A value read from the configuration.
+    fn config<R>(&self, py: Python<'_>, read: impl FnOnce(&Config) -> R) -> R {
+        read(self.lock(py).config())
     }
+}
+
+/// Number of tool points of the "task" model's targets (None for the other models).
+fn task_points(learner: &Learner) -> Option<usize> {
+    learner.config().task_model().map(|t| t.n_points())
 }
