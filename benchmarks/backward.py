@@ -63,12 +63,17 @@ def main():
     cost_zz[:n, :n] = Q
     cost_zz[n:, n:] = R
     arrays = dict(
-        F=np.tile(np.hstack([A, B]), (T, 1, 1)), f=np.zeros((T, n)),
-        dyn_cov=np.tile(1e-4 * np.eye(n), (T, 1, 1)), cost_zz=np.tile(cost_zz, (T, 1, 1)),
-        cost_z=np.zeros((T, d)), final_xx=Q.copy(), final_x=np.zeros(n),
-        x0_mean=np.zeros(n), x0_cov=np.zeros((n, n)))
-    order = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_mean",
-             "x0_cov"]
+        F=np.tile(np.hstack([A, B]), (T, 1, 1)),
+        f=np.zeros((T, n)),
+        dyn_cov=np.tile(1e-4 * np.eye(n), (T, 1, 1)),
+        cost_zz=np.tile(cost_zz, (T, 1, 1)),
+        cost_z=np.zeros((T, d)),
+        final_xx=Q.copy(),
+        final_x=np.zeros(n),
+        x0_mean=np.zeros(n),
+        x0_cov=np.zeros((n, n)),
+    )
+    order = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_mean", "x0_cov"]
     prev_arrays = (np.zeros((T, m, n)), np.zeros((T, m)), np.tile(np.eye(m), (T, 1, 1)))
     eta = 1.0
 
@@ -93,8 +98,7 @@ def main():
         rows.append(("crocoddyl SolverDDP.backwardPass", float("nan"), "crocoddyl not installed"))
     else:
         # the surrogate is an LQR with action curvature R / eta + cov_old^-1 = R + I
-        lqr = (A, B, Q / eta, R / eta + np.eye(m), np.zeros((n, m)), np.zeros(n), np.zeros(n),
-               np.zeros(m))
+        lqr = (A, B, Q / eta, R / eta + np.eye(m), np.zeros((n, m)), np.zeros(n), np.zeros(n), np.zeros(m))
         running = [crocoddyl.ActionModelLQR(*lqr) for _ in range(T)]
         terminal = crocoddyl.ActionModelLQR(*lqr)
         x0 = np.random.default_rng(args.seed + 1).standard_normal(n)
@@ -107,11 +111,15 @@ def main():
         solver.backwardPass()
         # same problem, same gains (crocoddyl's feedback is u = us - k - K (x - xs))
         K_croc = -np.array(solver.K)
-        assert np.allclose(K_croc, out_rs.K, rtol=1e-6, atol=1e-8 * scale), \
-            np.max(np.abs(K_croc - out_rs.K))
+        assert np.allclose(K_croc, out_rs.K, rtol=1e-6, atol=1e-8 * scale), np.max(np.abs(K_croc - out_rs.K))
         t = median_seconds(solver.backwardPass, args.repeat)
-        rows.append((f"crocoddyl {crocoddyl.__version__} SolverDDP.backwardPass", t / T * 1e6,
-                     "K, k, Vxx, Vx; Quu by LLT, regularised"))
+        rows.append(
+            (
+                f"crocoddyl {crocoddyl.__version__} SolverDDP.backwardPass",
+                t / T * 1e6,
+                "K, k, Vxx, Vx; Quu by LLT, regularised",
+            )
+        )
 
     t = median_seconds(lambda: ref.backward(model_np, prev_np, eta), args.repeat)
     rows.append(("ilqg_rs.reference.backward (NumPy)", t / T * 1e6, "same math as the Rust core"))

@@ -21,8 +21,7 @@ from ilqg_rs import LinearGaussian
 def initial_controller(x0, horizon):
     """The learner's first controller: no feedback, mean ``x0`` ("no move"), 1 degree noise."""
     n = len(x0)
-    return LinearGaussian(np.zeros((horizon, n, n)), np.tile(x0, (horizon, 1)),
-                          np.tile(np.eye(n), (horizon, 1, 1)))
+    return LinearGaussian(np.zeros((horizon, n, n)), np.tile(x0, (horizon, 1)), np.tile(np.eye(n), (horizon, 1, 1)))
 
 
 def rate(run, n_rollouts, seconds):
@@ -60,14 +59,28 @@ def main():
             with IiwaPositioning.situation("R", mode=mode, n_threads=threads) as env:
                 controller = initial_controller(env.x0, args.horizon)
                 if threads == 1:
-                    rows.append((mode, "reset/step", 1, rate(
-                        lambda: one_at_a_time(env, controller, noise), args.samples, args.seconds)))
-                rows.append((mode, "rollouts (batched)", threads, rate(
-                    lambda: env.rollouts(controller, noise), args.samples, args.seconds)))
+                    rows.append(
+                        (
+                            mode,
+                            "reset/step",
+                            1,
+                            rate(lambda: one_at_a_time(env, controller, noise), args.samples, args.seconds),
+                        )
+                    )
+                rows.append(
+                    (
+                        mode,
+                        "rollouts (batched)",
+                        threads,
+                        rate(lambda: env.rollouts(controller, noise), args.samples, args.seconds),
+                    )
+                )
 
     settle = IiwaPositioning.situation("R").settle_time
-    print(f"N = {args.samples}, T = {args.horizon}, situation R, {cores} cores, "
-          f"physics: {settle} s settle per move at 2 ms steps\n")
+    print(
+        f"N = {args.samples}, T = {args.horizon}, situation R, {cores} cores, "
+        f"physics: {settle} s settle per move at 2 ms steps\n"
+    )
     print("| mode | path | threads | rollouts/s | moves/s |")
     print("|---|---|---:|---:|---:|")
     for mode, path, threads, per_second in rows:

@@ -86,8 +86,7 @@ def main():
         t_np = median_seconds(numpy_update, args.repeat)
         rows.append((T, t_rs * 1e3, t_np * 1e3, t_np / t_rs, eta_rs, kl_rs))
 
-    print(f"One update (fit + solve_eta), N = {N}, n = m = {n}, epsilon = {args.epsilon:g}, "
-          f"median of {args.repeat}\n")
+    print(f"One update (fit + solve_eta), N = {N}, n = m = {n}, epsilon = {args.epsilon:g}, median of {args.repeat}\n")
     print("| T | Rust ms | NumPy ms | ratio (NumPy / Rust) | eta | KL |")
     print("|---:|---:|---:|---:|---:|---:|")
     for T, a, b, r, eta, kl in rows:

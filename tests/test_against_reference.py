@@ -40,8 +40,10 @@ def make_problem(T, seed, random_start=False, noise=0.05):
     B = 0.5 * rng.standard_normal((n, m))
     c = 0.1 * rng.standard_normal(n)
     prev = ref.RefLinearGaussian(
-        0.1 * rng.standard_normal((T, m, n)), rng.standard_normal((T, m)),
-        np.stack([random_spd(rng, m, 0.5) for _ in range(T)]))
+        0.1 * rng.standard_normal((T, m, n)),
+        rng.standard_normal((T, m)),
+        np.stack([random_spd(rng, m, 0.5) for _ in range(T)]),
+    )
     X = np.zeros((N, T + 1, n))
     U = np.zeros((N, T, m))
     X[:, 0] = rng.standard_normal(n)
@@ -65,8 +67,7 @@ def ref_lg(c):
     return ref.RefLinearGaussian(np.asarray(c.K), np.asarray(c.k), np.asarray(c.cov))
 
 
-MODEL_FIELDS = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x",
-                "x0_mean", "x0_cov"]
+MODEL_FIELDS = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_mean", "x0_cov"]
 
 
 def rust_model(mo):
@@ -145,8 +146,10 @@ def fitted(T, seed, psd=True):
 def backward_both(model, prev, eta):
     """(rust result or exception type, reference result or exception type)."""
     out = []
-    for call in (lambda: ilqg_rs.backward(rust_model(model), rust_lg(prev), eta),
-                 lambda: ref.backward(model, prev, eta)):
+    for call in (
+        lambda: ilqg_rs.backward(rust_model(model), rust_lg(prev), eta),
+        lambda: ref.backward(model, prev, eta),
+    ):
         try:
             out.append(call())
         except (ilqg_rs.NotPositiveDefinite, ref.NotPositiveDefinite) as exc:
@@ -211,8 +214,17 @@ def test_not_positive_definite_is_value_error():
     model, prev = fitted(T, seed=6)
     cost_zz = model.cost_zz.copy()
     cost_zz[:, n:, n:] -= 10.0 * np.eye(m)
-    concave = ref.RefLocalModel(model.F, model.f, model.dyn_cov, cost_zz, model.cost_z,
-                                model.final_xx, model.final_x, model.x0_mean, model.x0_cov)
+    concave = ref.RefLocalModel(
+        model.F,
+        model.f,
+        model.dyn_cov,
+        cost_zz,
+        model.cost_z,
+        model.final_xx,
+        model.final_x,
+        model.x0_mean,
+        model.x0_cov,
+    )
     with pytest.raises(ilqg_rs.NotPositiveDefinite):
         ilqg_rs.backward(rust_model(concave), rust_lg(prev), 1e-3)
     with pytest.raises(ref.NotPositiveDefinite):
@@ -235,9 +247,11 @@ def test_kl_agrees_random_controllers_and_random_start(T):
     X, U, costs, prev = make_problem(T, seed=8, random_start=True)
     model = ref.fit(X, U, costs)
     rng = np.random.default_rng(T)
-    new = ref.RefLinearGaussian(prev.K + 0.1 * rng.standard_normal(prev.K.shape),
-                                prev.k + rng.standard_normal(prev.k.shape),
-                                np.stack([random_spd(rng, m) for _ in range(T)]))
+    new = ref.RefLinearGaussian(
+        prev.K + 0.1 * rng.standard_normal(prev.K.shape),
+        prev.k + rng.standard_normal(prev.k.shape),
+        np.stack([random_spd(rng, m) for _ in range(T)]),
+    )
     want = ref.kl_divergence(new, prev, model)
     got = ilqg_rs.kl_divergence(rust_lg(new), rust_lg(prev), rust_model(model))
     assert got == pytest.approx(want, rel=RTOL)
@@ -286,8 +300,7 @@ def kinematic_problem(T, seed):
     x0 = rng.uniform(-30.0, 30.0, n)
     target = x0 + rng.uniform(-10.0, 10.0, n)
     J = 10.0 * rng.standard_normal((3, n))
-    prev = ref.RefLinearGaussian(np.zeros((T, m, n)), np.tile(x0, (T, 1)),
-                                 np.tile(np.eye(m), (T, 1, 1)))
+    prev = ref.RefLinearGaussian(np.zeros((T, m, n)), np.tile(x0, (T, 1)), np.tile(np.eye(m), (T, 1, 1)))
     X = np.zeros((N, T + 1, n))
     U = np.zeros((N, T, m))
     X[:, 0] = x0

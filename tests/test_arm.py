@@ -38,8 +38,14 @@ def physics_env(x0=X0):
 
 def envelope(max_step=75.0, max_distance=100.0, mode="clip", margin=2.0):
     limits = physics_env().joint_limits
-    return ilqg_rs.SafetyEnvelope(limits[:, 0] + margin, limits[:, 1] - margin, max_step=np.full(7, max_step),
-                                  center=X0, max_distance=np.full(7, max_distance), mode=mode)
+    return ilqg_rs.SafetyEnvelope(
+        limits[:, 0] + margin,
+        limits[:, 1] - margin,
+        max_step=np.full(7, max_step),
+        center=X0,
+        max_distance=np.full(7, max_distance),
+        mode=mode,
+    )
 
 
 def make_arm(server, env_=None, **options):
@@ -102,7 +108,8 @@ def test_line_reader_rejects_overlong_lines():
 
 def test_encoding_and_parsing():
     assert kst.encode_joint_target([0.0, 1.0, -0.5, 0.123456789, 0, 0, 0]) == (
-        "jp_0.00000_1.00000_-0.50000_0.12346_0.00000_0.00000_0.00000_")
+        "jp_0.00000_1.00000_-0.50000_0.12346_0.00000_0.00000_0.00000_"
+    )
     assert kst.encode_joint_target([0.123456] * 7, decimals=4).startswith("jp_0.1235_")
     assert kst.encode_relative_velocity(0.1) == "jRelVel_0.1_"
     with pytest.raises(ValueError):
@@ -138,8 +145,11 @@ def test_readings_match_the_model(sim):
             # same tool point as the bundled model's forward kinematics
             np.testing.assert_allclose(arm.tool_points(x1), sim.tool_points(x1), atol=1e-6)
             np.testing.assert_allclose(arm.distance(x1), sim.distance(x1), atol=1e-6)
-            np.testing.assert_allclose(arm.read_position(), sim.flange_position(x1) if frame == "flange"
-                                       else sim.forward_kinematics(x1), atol=1e-6)
+            np.testing.assert_allclose(
+                arm.read_position(),
+                sim.flange_position(x1) if frame == "flange" else sim.forward_kinematics(x1),
+                atol=1e-6,
+            )
             # an arbitrary state: the model
             np.testing.assert_allclose(arm.distance(X0 + 1.0), sim.distance(X0 + 1.0), atol=1e-9)
         assert server.commands[-1] == "end"
@@ -235,8 +245,10 @@ def run_steps(server, n=3, **options):
     return out
 
 
-@pytest.mark.parametrize("faults", [dict(split=3), dict(split=1, split_pause=0.0), dict(coalesce=True),
-                                    dict(delay=0.05), dict(move_time=0.2)])
+@pytest.mark.parametrize(
+    "faults",
+    [dict(split=3), dict(split=1, split_pause=0.0), dict(coalesce=True), dict(delay=0.05), dict(move_time=0.2)],
+)
 def test_survivable_faults(faults):
     reference_env, faulty_env = physics_env(), physics_env()
     with FakeKstServer(reference_env) as server:

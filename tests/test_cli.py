@@ -12,7 +12,9 @@ import matplotlib.image  # noqa: E402
 import pytest  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-ROW = re.compile(r"^\s*(\d+)\s+(\d+)\s+\S+\s+\S+\s+\S+\s+(True|False)\s+(\S+)\s+(\S+)\s+(\S+)\s*$")  # it, rollouts, eps, eta, KL, accepted, cost, distance, spread
+ROW = re.compile(
+    r"^\s*(\d+)\s+(\d+)\s+\S+\s+\S+\s+\S+\s+(True|False)\s+(\S+)\s+(\S+)\s+(\S+)\s*$"
+)  # it, rollouts, eps, eta, KL, accepted, cost, distance, spread
 SUMMARY = re.compile(
     r"^(reached|did not reach) (\S+) mm: final distance (\S+) mm after (\d+) iterations and (\d+) rollouts"
 )
@@ -39,7 +41,7 @@ def parse_demo(stdout):
         assert title in header
     rows = []
     summary = None
-    for line in lines[headers[0] + 1:]:
+    for line in lines[headers[0] + 1 :]:
         row = ROW.match(line)
         if row:
             assert summary is None, "an iteration line after the summary"
@@ -88,8 +90,9 @@ def test_demo_default(tmp_path):
 
 def test_demo_situation_r_task_model(tmp_path):
     png = tmp_path / "curve.png"
-    result = run_cli("demo", "--situation", "R", "--cost-model", "task", "--seed", "1", "--output", str(png),
-                     cwd=tmp_path)
+    result = run_cli(
+        "demo", "--situation", "R", "--cost-model", "task", "--seed", "1", "--output", str(png), cwd=tmp_path
+    )
     assert "situation R (kinematic)" in result.stdout
     assert "cost model 'task'" in result.stdout and "seed 1" in result.stdout
     rows = check_converged_run(result, png)
@@ -98,15 +101,17 @@ def test_demo_situation_r_task_model(tmp_path):
 
 def test_demo_tighter_tolerance(tmp_path):
     png = tmp_path / "curve.png"
-    result = run_cli("demo", "--situation", "R", "--cost-model", "task", "--tolerance", "0.01",
-                     "--output", str(png), cwd=tmp_path)
+    result = run_cli(
+        "demo", "--situation", "R", "--cost-model", "task", "--tolerance", "0.01", "--output", str(png), cwd=tmp_path
+    )
     check_converged_run(result, png, tolerance="0.01")
 
 
 def test_demo_physics_mode(tmp_path):
     png = tmp_path / "curve.png"
-    result = run_cli("demo", "--mode", "physics", "--cost-model", "task", "--situation", "R",
-                     "--output", str(png), cwd=tmp_path)
+    result = run_cli(
+        "demo", "--mode", "physics", "--cost-model", "task", "--situation", "R", "--output", str(png), cwd=tmp_path
+    )
     assert "situation R (physics)" in result.stdout
     check_converged_run(result, png)
 

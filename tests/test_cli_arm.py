@@ -21,8 +21,25 @@ def fake_arm():
 
 
 def run_cli(port, log, *extra, answer=None):
-    command = [sys.executable, "-m", "ilqg_rs", "arm", "--host", "127.0.0.1", "--port", str(port),
-               "--target", *TARGET, "--log", str(log), "--reply-timeout", "2", "--move-timeout", "10", *extra]
+    command = [
+        sys.executable,
+        "-m",
+        "ilqg_rs",
+        "arm",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--target",
+        *TARGET,
+        "--log",
+        str(log),
+        "--reply-timeout",
+        "2",
+        "--move-timeout",
+        "10",
+        *extra,
+    ]
     return subprocess.run(command, input=answer, capture_output=True, text=True, timeout=110)
 
 
@@ -46,8 +63,9 @@ def test_no_confirmation_moves_nothing(tmp_path):
 def test_confirmed_run_learns_inside_the_envelope(tmp_path):
     log = tmp_path / "run.jsonl"
     with FakeKstServer(fake_arm()) as server:
-        done = run_cli(server.port, log, "--tolerance", "1.0", "--max-step", "100", "--max-distance", "120",
-                       answer="yes\n")
+        done = run_cli(
+            server.port, log, "--tolerance", "1.0", "--max-step", "100", "--max-distance", "120", answer="yes\n"
+        )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "reached 1.0 mm" in done.stdout
     start = RunLog(log).records[0]["learner"]["config"]

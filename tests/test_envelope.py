@@ -113,7 +113,10 @@ def test_scalars_broadcast_and_attributes():
     plain = SafetyEnvelope([0.0], [1.0])
     assert plain.max_step is None and plain.center is None and plain.max_distance is None
     assert plain.mode == "clip"
-    assert repr(plain) == "SafetyEnvelope(low=[0.0], high=[1.0], max_step=None, center=None, max_distance=None, mode='clip')"
+    assert (
+        repr(plain)
+        == "SafetyEnvelope(low=[0.0], high=[1.0], max_step=None, center=None, max_distance=None, mode='clip')"
+    )
     assert "max_step=[60.0, 60.0, 60.0]" in repr(e)
 
 
@@ -208,9 +211,15 @@ def enveloped_cases(draw):
     center = None if max_distance is None else draw(vec)
     mode = draw(st.sampled_from(["clip", "refuse"]))
     env = SafetyEnvelope(low, high, max_step=max_step, center=center, max_distance=max_distance, mode=mode)
-    gains = np.array(draw(st.lists(st.floats(-2, 2), min_size=horizon * m * m, max_size=horizon * m * m))).reshape(horizon, m, m)
-    offsets = np.array(draw(st.lists(st.floats(-300, 300), min_size=horizon * m, max_size=horizon * m))).reshape(horizon, m)
-    roots = np.array(draw(st.lists(st.floats(-10, 10), min_size=horizon * m * m, max_size=horizon * m * m))).reshape(horizon, m, m)
+    gains = np.array(draw(st.lists(st.floats(-2, 2), min_size=horizon * m * m, max_size=horizon * m * m))).reshape(
+        horizon, m, m
+    )
+    offsets = np.array(draw(st.lists(st.floats(-300, 300), min_size=horizon * m, max_size=horizon * m))).reshape(
+        horizon, m
+    )
+    roots = np.array(draw(st.lists(st.floats(-10, 10), min_size=horizon * m * m, max_size=horizon * m * m))).reshape(
+        horizon, m, m
+    )
     cov = roots @ roots.transpose(0, 2, 1) + 1e-2 * np.eye(m)
     batch = draw(st.integers(1, 5))
     x = np.array(draw(st.lists(st.floats(-300, 300), min_size=batch * m, max_size=batch * m))).reshape(batch, m)

@@ -63,14 +63,17 @@ def physics():
 # ------------------------------------------------------------------ kinematics
 
 
-@pytest.mark.parametrize("q, flange", [
-    ((0, 0, 0, 0, 0, 0, 0), (0, 0, 1306)),
-    ((0, 90, 0, 0, 0, 0, 0), (946, 0, 360)),
-    ((0, 0, 0, 90, 0, 0, 0), (-526, 0, 780)),
-    ((0, 0, 0, 0, 0, 90, 0), (126, 0, 1180)),
-    ((90, 90, 0, 0, 0, 0, 0), (0, 946, 360)),
-    ((0, 45, 0, -90, 0, 45, 0), (579.8, 0, 248.1)),
-])
+@pytest.mark.parametrize(
+    "q, flange",
+    [
+        ((0, 0, 0, 0, 0, 0, 0), (0, 0, 1306)),
+        ((0, 90, 0, 0, 0, 0, 0), (946, 0, 360)),
+        ((0, 0, 0, 90, 0, 0, 0), (-526, 0, 780)),
+        ((0, 0, 0, 0, 0, 90, 0), (126, 0, 1180)),
+        ((90, 90, 0, 0, 0, 0, 0), (0, 946, 360)),
+        ((0, 45, 0, -90, 0, 45, 0), (579.8, 0, 248.1)),
+    ],
+)
 def test_kuka_flange_positions(kinematic, q, flange):
     np.testing.assert_allclose(kinematic.flange_position(q), flange, atol=0.1)
 
@@ -111,8 +114,9 @@ def test_paper_r_command_reaches_target_with_tool():
     bare = IiwaPositioning.situation("R", tcp_offset=0.0)
     assert 25.0 < bare.distance(PAPER_R_COMMAND) < 27.0
     _, rot = env.flange_pose(PAPER_R_COMMAND)
-    np.testing.assert_allclose(env.forward_kinematics(PAPER_R_COMMAND),
-                               env.flange_position(PAPER_R_COMMAND) + R_TCP_OFFSET * rot[:, 2])
+    np.testing.assert_allclose(
+        env.forward_kinematics(PAPER_R_COMMAND), env.flange_position(PAPER_R_COMMAND) + R_TCP_OFFSET * rot[:, 2]
+    )
 
 
 def test_tcp_offset_scalar_is_along_flange_z():
@@ -203,8 +207,7 @@ def test_physics_rollouts_match_steps(physics):
     states, actions = single_rollouts(physics, controller, noise)
     np.testing.assert_allclose(batch.states, states, rtol=0, atol=1e-9)
     np.testing.assert_allclose(batch.actions, actions, rtol=0, atol=1e-9)
-    kinematic = np.linalg.norm(physics.tool_points_batch(batch.actions)
-                               - batch.tool_points[:, 1:], axis=-1)
+    kinematic = np.linalg.norm(physics.tool_points_batch(batch.actions) - batch.tool_points[:, 1:], axis=-1)
     assert kinematic.max() < 0.5
 
 
@@ -222,8 +225,12 @@ def test_physics_threads_do_not_change_results():
 
 
 def _renamed_model(tmp_path):
-    xml = (Path(IiwaPositioning.situation("S").model_path).read_text()
-           .replace('"joint', '"arm_joint').replace('site name="flange"', 'site name="tool0"'))
+    xml = (
+        Path(IiwaPositioning.situation("S").model_path)
+        .read_text()
+        .replace('"joint', '"arm_joint')
+        .replace('site name="flange"', 'site name="tool0"')
+    )
     path = tmp_path / "renamed.xml"
     path.write_text(xml)
     return path
@@ -247,7 +254,7 @@ def test_own_model(tmp_path):
 def test_own_model_without_servos(tmp_path):
     xml = _renamed_model(tmp_path).read_text()
     path = tmp_path / "no_actuators.xml"
-    path.write_text(xml[:xml.index("<actuator>")] + xml[xml.index("</actuator>") + 11:])
+    path.write_text(xml[: xml.index("<actuator>")] + xml[xml.index("</actuator>") + 11 :])
     names = [f"arm_joint{i}" for i in range(1, 8)]
     IiwaPositioning((0, 0, 0), model_path=path, joint_names=names, site="tool0")
     with pytest.raises(ValueError, match="model_path.*actuator"):
@@ -257,23 +264,26 @@ def test_own_model_without_servos(tmp_path):
 # ------------------------------------------------------------------ errors
 
 
-@pytest.mark.parametrize("kwargs, argument", [
-    (dict(target=(1, 2)), "target"),
-    (dict(target=(1, 2, np.nan)), "target"),
-    (dict(target="abc"), "target"),
-    (dict(target=(0, 0, 0), x0=np.zeros(6)), "x0"),
-    (dict(target=(0, 0, 0), x0=(np.inf, 0, 0, 0, 0, 0, 0)), "x0"),
-    (dict(target=(0, 0, 0), x0=(0, 130, 0, 0, 0, 0, 0)), "x0"),
-    (dict(target=(0, 0, 0), mode="dynamic"), "mode"),
-    (dict(target=(0, 0, 0), tcp_offset=(1, 2)), "tcp_offset"),
-    (dict(target=(0, 0, 0), tcp_offset=np.nan), "tcp_offset"),
-    (dict(target=(0, 0, 0), tool_points=np.zeros((2, 2))), "tool_points"),
-    (dict(target=(0, 0, 0), tool_points=np.zeros((2, 3))), "target_points"),
-    (dict(target=(0, 0, 0), tool_points=np.zeros((2, 3)), target_points=np.zeros((3, 3))), "target_points"),
-    (dict(target=(0, 0, 0), settle_time=0), "settle_time"),
-    (dict(target=(0, 0, 0), max_joint_speed=np.zeros(7)), "max_joint_speed"),
-    (dict(target=(0, 0, 0), n_threads=0), "n_threads"),
-])
+@pytest.mark.parametrize(
+    "kwargs, argument",
+    [
+        (dict(target=(1, 2)), "target"),
+        (dict(target=(1, 2, np.nan)), "target"),
+        (dict(target="abc"), "target"),
+        (dict(target=(0, 0, 0), x0=np.zeros(6)), "x0"),
+        (dict(target=(0, 0, 0), x0=(np.inf, 0, 0, 0, 0, 0, 0)), "x0"),
+        (dict(target=(0, 0, 0), x0=(0, 130, 0, 0, 0, 0, 0)), "x0"),
+        (dict(target=(0, 0, 0), mode="dynamic"), "mode"),
+        (dict(target=(0, 0, 0), tcp_offset=(1, 2)), "tcp_offset"),
+        (dict(target=(0, 0, 0), tcp_offset=np.nan), "tcp_offset"),
+        (dict(target=(0, 0, 0), tool_points=np.zeros((2, 2))), "tool_points"),
+        (dict(target=(0, 0, 0), tool_points=np.zeros((2, 3))), "target_points"),
+        (dict(target=(0, 0, 0), tool_points=np.zeros((2, 3)), target_points=np.zeros((3, 3))), "target_points"),
+        (dict(target=(0, 0, 0), settle_time=0), "settle_time"),
+        (dict(target=(0, 0, 0), max_joint_speed=np.zeros(7)), "max_joint_speed"),
+        (dict(target=(0, 0, 0), n_threads=0), "n_threads"),
+    ],
+)
 def test_constructor_errors(kwargs, argument):
     with pytest.raises(ValueError, match=argument):
         IiwaPositioning(**kwargs)
@@ -306,11 +316,9 @@ def test_rollout_errors(kinematic):
     with pytest.raises(ValueError, match="noise"):
         kinematic.rollouts(controller, np.full((3, 2, 7), np.nan))
     with pytest.raises(ValueError, match="controller.K"):
-        kinematic.rollouts(Controller(np.zeros((2, 7, 6)), np.zeros((2, 7)), np.zeros((2, 7, 7))),
-                           np.zeros((3, 2, 7)))
+        kinematic.rollouts(Controller(np.zeros((2, 7, 6)), np.zeros((2, 7)), np.zeros((2, 7, 7))), np.zeros((3, 2, 7)))
     with pytest.raises(ValueError, match="controller.cov"):
-        kinematic.rollouts(Controller(np.zeros((2, 7, 7)), np.zeros((2, 7)), np.zeros((1, 7, 7))),
-                           np.zeros((3, 2, 7)))
+        kinematic.rollouts(Controller(np.zeros((2, 7, 7)), np.zeros((2, 7)), np.zeros((1, 7, 7))), np.zeros((3, 2, 7)))
     broken = feedback_controller(np.zeros(7), horizon=2)
     broken.k[1, 3] = np.nan
     with pytest.raises(ValueError, match=r"controller.act\(t=1\)"):

@@ -40,8 +40,9 @@ T, m, n = 2, 2, 3
 
 def lg_args():
     rng = np.random.default_rng(1)
-    return dict(K=rng.standard_normal((T, m, n)), k=rng.standard_normal((T, m)),
-                cov=np.stack([spd(rng, m) for _ in range(T)]))
+    return dict(
+        K=rng.standard_normal((T, m, n)), k=rng.standard_normal((T, m)), cov=np.stack([spd(rng, m) for _ in range(T)])
+    )
 
 
 def make_lg(**changes):
@@ -50,19 +51,22 @@ def make_lg(**changes):
     return ilqg_rs.LinearGaussian(args["K"], args["k"], args["cov"])
 
 
-@pytest.mark.parametrize("name,value,fragments", [
-    ("K", np.zeros((m, n)), ["K", "(T, m, n)", "(2, 3)"]),
-    ("K", np.zeros((T, m, n, 1)), ["K", "(T, m, n)"]),
-    ("K", np.zeros((0, m, n)), ["K", "(T, m, n)"]),
-    ("K", np.zeros((T, 0, n)), ["K", "(T, m, n)"]),
-    ("K", np.zeros((T, m, 0)), ["K", "(T, m, n)"]),
-    ("k", np.zeros((T, m + 1)), ["k: expected (T, m) = (2, 2), got (2, 3)"]),
-    ("k", np.zeros((T + 1, m)), ["k: expected (T, m) = (2, 2), got (3, 2)"]),
-    ("k", np.zeros(m), ["k: expected (T, m) = (2, 2), got (2,)"]),
-    ("cov", np.stack([np.eye(3)] * T), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 3, 3)"]),
-    ("cov", np.eye(m), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 2)"]),
-    ("cov", np.zeros((T, m, m + 1)), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 2, 3)"]),
-])
+@pytest.mark.parametrize(
+    "name,value,fragments",
+    [
+        ("K", np.zeros((m, n)), ["K", "(T, m, n)", "(2, 3)"]),
+        ("K", np.zeros((T, m, n, 1)), ["K", "(T, m, n)"]),
+        ("K", np.zeros((0, m, n)), ["K", "(T, m, n)"]),
+        ("K", np.zeros((T, 0, n)), ["K", "(T, m, n)"]),
+        ("K", np.zeros((T, m, 0)), ["K", "(T, m, n)"]),
+        ("k", np.zeros((T, m + 1)), ["k: expected (T, m) = (2, 2), got (2, 3)"]),
+        ("k", np.zeros((T + 1, m)), ["k: expected (T, m) = (2, 2), got (3, 2)"]),
+        ("k", np.zeros(m), ["k: expected (T, m) = (2, 2), got (2,)"]),
+        ("cov", np.stack([np.eye(3)] * T), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 3, 3)"]),
+        ("cov", np.eye(m), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 2)"]),
+        ("cov", np.zeros((T, m, m + 1)), ["cov: expected (T, m, m) = (2, 2, 2), got (2, 2, 3)"]),
+    ],
+)
 def test_linear_gaussian_shapes(name, value, fragments):
     expect(ValueError, lambda: make_lg(**{name: value}), *fragments)
 
@@ -77,13 +81,16 @@ def test_linear_gaussian_non_finite(name, bad):
     expect(ValueError, lambda: make_lg(**{name: value}), name, "NaN or Inf")
 
 
-@pytest.mark.parametrize("cov,fragment", [
-    (np.array([[1.0, 0.5], [0.0, 1.0]]), "symmetric"),
-    (np.array([[1.0, 2.0], [2.0, 1.0]]), "positive definite"),
-    (np.array([[1.0, 0.0], [0.0, 0.0]]), "positive definite"),  # PSD but singular: not a valid cov
-    (np.array([[-1.0, 0.0], [0.0, -1.0]]), "positive definite"),
-    (np.zeros((2, 2)), "positive definite"),
-])
+@pytest.mark.parametrize(
+    "cov,fragment",
+    [
+        (np.array([[1.0, 0.5], [0.0, 1.0]]), "symmetric"),
+        (np.array([[1.0, 2.0], [2.0, 1.0]]), "positive definite"),
+        (np.array([[1.0, 0.0], [0.0, 0.0]]), "positive definite"),  # PSD but singular: not a valid cov
+        (np.array([[-1.0, 0.0], [0.0, -1.0]]), "positive definite"),
+        (np.zeros((2, 2)), "positive definite"),
+    ],
+)
 def test_linear_gaussian_bad_covariance(cov, fragment):
     covs = np.stack([np.eye(m), cov])
     e = expect(ValueError, lambda: make_lg(cov=covs), "cov")
@@ -99,12 +106,17 @@ def test_linear_gaussian_non_array_argument():
 
 def test_linear_gaussian_accepts_lists_integers_and_non_contiguous_arrays():
     ref = ilqg_rs.LinearGaussian(np.ones((T, m, n)), np.ones((T, m)), np.stack([2.0 * np.eye(m)] * T))
-    from_lists = ilqg_rs.LinearGaussian(np.ones((T, m, n), dtype=int).tolist(), [[1, 1], [1, 1]],
-                                        [[[2, 0], [0, 2]], [[2, 0], [0, 2]]])
-    from_ints = ilqg_rs.LinearGaussian(np.ones((T, m, n), dtype=np.int64), np.ones((T, m), dtype=np.int32),
-                                       np.stack([2 * np.eye(m, dtype=np.int64)] * T))
-    from_f32 = ilqg_rs.LinearGaussian(np.ones((T, m, n), dtype=np.float32), np.ones((T, m)),
-                                      np.stack([2.0 * np.eye(m)] * T).astype(np.float32))
+    from_lists = ilqg_rs.LinearGaussian(
+        np.ones((T, m, n), dtype=int).tolist(), [[1, 1], [1, 1]], [[[2, 0], [0, 2]], [[2, 0], [0, 2]]]
+    )
+    from_ints = ilqg_rs.LinearGaussian(
+        np.ones((T, m, n), dtype=np.int64),
+        np.ones((T, m), dtype=np.int32),
+        np.stack([2 * np.eye(m, dtype=np.int64)] * T),
+    )
+    from_f32 = ilqg_rs.LinearGaussian(
+        np.ones((T, m, n), dtype=np.float32), np.ones((T, m)), np.stack([2.0 * np.eye(m)] * T).astype(np.float32)
+    )
     assert from_lists == ref and from_ints == ref and from_f32 == ref
     for c in (from_lists, from_ints):
         assert c.K.dtype == np.float64 and c.K.flags["C_CONTIGUOUS"]
@@ -129,18 +141,21 @@ def test_act_t_out_of_range_is_an_index_error(t):
     expect(IndexError, lambda: c.act(t, np.zeros(n)), "t")
 
 
-@pytest.mark.parametrize("x,noise,fragments", [
-    (np.zeros(n + 1), None, ["x: expected (n) = (3), got (4,)"]),
-    (np.zeros((4, n + 1)), None, ["x: expected (B, n) = (4, 3), got (4, 4)"]),
-    (np.zeros((2, 4, n)), None, ["x", "(B, n)"]),
-    (np.zeros(n), np.zeros(m + 1), ["noise: expected (m) = (2), got (3,)"]),
-    (np.zeros(n), np.zeros((1, m)), ["noise", "(m)"]),
-    (np.zeros((4, n)), np.zeros((5, m)), ["noise: expected (B, m) = (4, 2), got (5, 2)"]),
-    (np.zeros((4, n)), np.zeros(m), ["noise", "(B, m)"]),
-    (np.array([0.0, NAN, 0.0]), None, ["x", "NaN or Inf"]),
-    (np.zeros(n), np.array([INF, 0.0]), ["noise", "NaN or Inf"]),
-    ("x", None, ["x"]),
-])
+@pytest.mark.parametrize(
+    "x,noise,fragments",
+    [
+        (np.zeros(n + 1), None, ["x: expected (n) = (3), got (4,)"]),
+        (np.zeros((4, n + 1)), None, ["x: expected (B, n) = (4, 3), got (4, 4)"]),
+        (np.zeros((2, 4, n)), None, ["x", "(B, n)"]),
+        (np.zeros(n), np.zeros(m + 1), ["noise: expected (m) = (2), got (3,)"]),
+        (np.zeros(n), np.zeros((1, m)), ["noise", "(m)"]),
+        (np.zeros((4, n)), np.zeros((5, m)), ["noise: expected (B, m) = (4, 2), got (5, 2)"]),
+        (np.zeros((4, n)), np.zeros(m), ["noise", "(B, m)"]),
+        (np.array([0.0, NAN, 0.0]), None, ["x", "NaN or Inf"]),
+        (np.zeros(n), np.array([INF, 0.0]), ["noise", "NaN or Inf"]),
+        ("x", None, ["x"]),
+    ],
+)
 def test_act_bad_inputs(x, noise, fragments):
     c = make_lg()
     expect(ValueError, lambda: c.act(0, x, noise), *fragments)
@@ -170,11 +185,16 @@ NAMES = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_me
 def lm_args():
     rng = np.random.default_rng(3)
     return dict(
-        F=rng.standard_normal((T, n, n + m)), f=rng.standard_normal((T, n)),
+        F=rng.standard_normal((T, n, n + m)),
+        f=rng.standard_normal((T, n)),
         dyn_cov=np.stack([0.1 * spd(rng, n) for _ in range(T)]),
-        cost_zz=np.stack([spd(rng, n + m) for _ in range(T)]), cost_z=rng.standard_normal((T, n + m)),
-        final_xx=spd(rng, n), final_x=rng.standard_normal(n), x0_mean=rng.standard_normal(n),
-        x0_cov=0.1 * spd(rng, n))
+        cost_zz=np.stack([spd(rng, n + m) for _ in range(T)]),
+        cost_z=rng.standard_normal((T, n + m)),
+        final_xx=spd(rng, n),
+        final_x=rng.standard_normal(n),
+        x0_mean=rng.standard_normal(n),
+        x0_cov=0.1 * spd(rng, n),
+    )
 
 
 def make_lm(**changes):
@@ -183,23 +203,26 @@ def make_lm(**changes):
     return ilqg_rs.LocalModel(*[args[k] for k in NAMES])
 
 
-@pytest.mark.parametrize("name,shape,fragments", [
-    ("F", (n, n + m), ["F", "(T, n, n+m)"]),
-    ("F", (T, n, n), ["F", "(T, n, n+m)"]),  # m = 0
-    ("F", (T, n, n - 1), ["F", "(T, n, n+m)"]),
-    ("F", (0, n, n + m), ["F", "(T, n, n+m)"]),
-    ("f", (T, n + 1), ["f: expected (T, n) = (2, 3), got (2, 4)"]),
-    ("f", (n,), ["f: expected (T, n) = (2, 3), got (3,)"]),
-    ("dyn_cov", (T, n, n + 1), ["dyn_cov: expected (T, n, n) = (2, 3, 3), got (2, 3, 4)"]),
-    ("dyn_cov", (T + 1, n, n), ["dyn_cov: expected (T, n, n) = (2, 3, 3), got (3, 3, 3)"]),
-    ("cost_zz", (T, n, n), ["cost_zz: expected (T, n+m, n+m) = (2, 5, 5), got (2, 3, 3)"]),
-    ("cost_z", (T, n), ["cost_z: expected (T, n+m) = (2, 5), got (2, 3)"]),
-    ("final_xx", (n + m, n + m), ["final_xx: expected (n, n) = (3, 3), got (5, 5)"]),
-    ("final_xx", (T, n, n), ["final_xx: expected (n, n) = (3, 3), got (2, 3, 3)"]),
-    ("final_x", (n + m,), ["final_x: expected (n) = (3), got (5,)"]),
-    ("x0_mean", (n, 1), ["x0_mean: expected (n) = (3), got (3, 1)"]),
-    ("x0_cov", (n,), ["x0_cov: expected (n, n) = (3, 3), got (3,)"]),
-])
+@pytest.mark.parametrize(
+    "name,shape,fragments",
+    [
+        ("F", (n, n + m), ["F", "(T, n, n+m)"]),
+        ("F", (T, n, n), ["F", "(T, n, n+m)"]),  # m = 0
+        ("F", (T, n, n - 1), ["F", "(T, n, n+m)"]),
+        ("F", (0, n, n + m), ["F", "(T, n, n+m)"]),
+        ("f", (T, n + 1), ["f: expected (T, n) = (2, 3), got (2, 4)"]),
+        ("f", (n,), ["f: expected (T, n) = (2, 3), got (3,)"]),
+        ("dyn_cov", (T, n, n + 1), ["dyn_cov: expected (T, n, n) = (2, 3, 3), got (2, 3, 4)"]),
+        ("dyn_cov", (T + 1, n, n), ["dyn_cov: expected (T, n, n) = (2, 3, 3), got (3, 3, 3)"]),
+        ("cost_zz", (T, n, n), ["cost_zz: expected (T, n+m, n+m) = (2, 5, 5), got (2, 3, 3)"]),
+        ("cost_z", (T, n), ["cost_z: expected (T, n+m) = (2, 5), got (2, 3)"]),
+        ("final_xx", (n + m, n + m), ["final_xx: expected (n, n) = (3, 3), got (5, 5)"]),
+        ("final_xx", (T, n, n), ["final_xx: expected (n, n) = (3, 3), got (2, 3, 3)"]),
+        ("final_x", (n + m,), ["final_x: expected (n) = (3), got (5,)"]),
+        ("x0_mean", (n, 1), ["x0_mean: expected (n) = (3), got (3, 1)"]),
+        ("x0_cov", (n,), ["x0_cov: expected (n, n) = (3, 3), got (3,)"]),
+    ],
+)
 def test_local_model_shapes(name, shape, fragments):
     expect(ValueError, lambda: make_lm(**{name: np.zeros(shape)}), *fragments)
 
@@ -267,19 +290,22 @@ def batch(N=40, T=2, n=7, m=7, seed=4):
     return rng.standard_normal((N, T + 1, n)), rng.standard_normal((N, T, m)), rng.standard_normal((N, T + 1))
 
 
-@pytest.mark.parametrize("which,shape,fragments", [
-    ("states", (40, 3), ["states", "(N, T+1, n)", "got (40, 3)"]),
-    ("states", (40, 3, 7, 1), ["states", "(N, T+1, n)"]),
-    ("states", (40, 1, 7), ["states", "T, n >= 1"]),  # T = 0
-    ("states", (40, 3, 0), ["states"]),
-    ("actions", (39, 2, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (39, 2, 7)"]),
-    ("actions", (40, 3, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (40, 3, 7)"]),
-    ("actions", (40, 2), ["actions: expected (N, T, m)", "got (40, 2)"]),
-    ("actions", (40, 2, 0), ["actions", "m"]),
-    ("costs", (40, 2), ["costs: expected (N, T+1) = (40, 3), got (40, 2)"]),
-    ("costs", (40,), ["costs: expected (N, T+1) = (40, 3), got (40,)"]),
-    ("costs", (41, 3), ["costs: expected (N, T+1) = (40, 3), got (41, 3)"]),
-])
+@pytest.mark.parametrize(
+    "which,shape,fragments",
+    [
+        ("states", (40, 3), ["states", "(N, T+1, n)", "got (40, 3)"]),
+        ("states", (40, 3, 7, 1), ["states", "(N, T+1, n)"]),
+        ("states", (40, 1, 7), ["states", "T, n >= 1"]),  # T = 0
+        ("states", (40, 3, 0), ["states"]),
+        ("actions", (39, 2, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (39, 2, 7)"]),
+        ("actions", (40, 3, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (40, 3, 7)"]),
+        ("actions", (40, 2), ["actions: expected (N, T, m)", "got (40, 2)"]),
+        ("actions", (40, 2, 0), ["actions", "m"]),
+        ("costs", (40, 2), ["costs: expected (N, T+1) = (40, 3), got (40, 2)"]),
+        ("costs", (40,), ["costs: expected (N, T+1) = (40, 3), got (40,)"]),
+        ("costs", (41, 3), ["costs: expected (N, T+1) = (40, 3), got (41, 3)"]),
+    ],
+)
 def test_fit_shapes(which, shape, fragments):
     arrays = dict(zip(["states", "actions", "costs"], batch()))
     arrays[which] = np.zeros(shape)
@@ -291,8 +317,7 @@ def test_fit_shapes(which, shape, fragments):
 def test_fit_non_finite(which, bad):
     arrays = dict(zip(["states", "actions", "costs"], batch()))
     arrays[which].flat[17] = bad
-    expect(ValueError, lambda: ilqg_rs.fit(arrays["states"], arrays["actions"], arrays["costs"]), which,
-           "NaN or Inf")
+    expect(ValueError, lambda: ilqg_rs.fit(arrays["states"], arrays["actions"], arrays["costs"]), which, "NaN or Inf")
 
 
 def test_fit_too_few_samples_for_the_state_cost():
@@ -334,25 +359,32 @@ def test_fit_accepts_lists_and_integers():
 def test_core_functions_reject_wrong_types_and_mismatched_controllers():
     model, ctrl = make_lm(), make_lg()
     other = ilqg_rs.LinearGaussian(np.zeros((T, m + 1, n)), np.zeros((T, m + 1)), np.stack([np.eye(m + 1)] * T))
-    for call in (lambda: ilqg_rs.backward(model, other, 1.0),
-                 lambda: ilqg_rs.kl_divergence(other, ctrl, model),
-                 lambda: ilqg_rs.kl_divergence(ctrl, other, model),
-                 lambda: ilqg_rs.solve_eta(model, other, 1.0),
-                 lambda: ilqg_rs.state_marginals(model, other),
-                 lambda: ilqg_rs.expected_cost(model, other)):
+    for call in (
+        lambda: ilqg_rs.backward(model, other, 1.0),
+        lambda: ilqg_rs.kl_divergence(other, ctrl, model),
+        lambda: ilqg_rs.kl_divergence(ctrl, other, model),
+        lambda: ilqg_rs.solve_eta(model, other, 1.0),
+        lambda: ilqg_rs.state_marginals(model, other),
+        lambda: ilqg_rs.expected_cost(model, other),
+    ):
         expect(ValueError, call, "(T, m, n)")
-    for call in (lambda: ilqg_rs.backward(np.zeros(3), ctrl, 1.0),
-                 lambda: ilqg_rs.backward(model, np.zeros(3), 1.0),
-                 lambda: ilqg_rs.kl_divergence(ctrl, ctrl, None),
-                 lambda: ilqg_rs.solve_eta(model, ctrl, "big")):
+    for call in (
+        lambda: ilqg_rs.backward(np.zeros(3), ctrl, 1.0),
+        lambda: ilqg_rs.backward(model, np.zeros(3), 1.0),
+        lambda: ilqg_rs.kl_divergence(ctrl, ctrl, None),
+        lambda: ilqg_rs.solve_eta(model, ctrl, "big"),
+    ):
         expect(TypeError, call)
     for eps in (0.0, -1.0, NAN, INF):
         expect(ValueError, lambda: ilqg_rs.solve_eta(model, ctrl, eps), "epsilon")
 
 
 def test_distance_cost_inputs():
-    np.testing.assert_allclose(ilqg_rs.distance_cost([0, 1, 2], 0.1, 1e-7),
-                               [d * d + 0.1 * math.log(d * d + 1e-7) for d in (0, 1, 2)], rtol=1e-12)
+    np.testing.assert_allclose(
+        ilqg_rs.distance_cost([0, 1, 2], 0.1, 1e-7),
+        [d * d + 0.1 * math.log(d * d + 1e-7) for d in (0, 1, 2)],
+        rtol=1e-12,
+    )
     expect(ValueError, lambda: ilqg_rs.distance_cost([-1.0], 0.1, 1e-7), "d")
     expect(ValueError, lambda: ilqg_rs.distance_cost([NAN], 0.1, 1e-7), "d")
     expect(ValueError, lambda: ilqg_rs.distance_cost([1.0], -0.1, 1e-7), "v")
@@ -371,25 +403,28 @@ def learner(**kw):
     return ilqg_rs.Learner(np.zeros(7), **args)
 
 
-@pytest.mark.parametrize("kw,fragments", [
-    (dict(step_rule="newton"), ["step_rule", "newton"]),
-    (dict(step_rule="Paper"), ["step_rule"]),
-    (dict(cost_model="task_space"), ["cost_model", "task_space"]),
-    (dict(cov_ini=0.0), ["cov_ini"]),
-    (dict(cov_ini=-1.0), ["cov_ini"]),
-    (dict(cov_ini=NAN), ["cov_ini"]),
-    (dict(cov_ini=INF), ["cov_ini"]),
-    (dict(epsilon=0.0), ["epsilon"]),
-    (dict(epsilon=-5.0), ["epsilon"]),
-    (dict(epsilon=NAN), ["epsilon"]),
-    (dict(epsilon=INF), ["epsilon"]),
-    (dict(horizon=0), ["horizon"]),
-    (dict(n_samples=1), ["n_samples"]),
-    (dict(ridge=-1.0), ["ridge"]),
-    (dict(margin=-1.0), ["margin"]),
-    (dict(u0=np.array([0.0, NAN])), ["u0"]),
-    (dict(u0=np.zeros((2, 2))), ["u0"]),
-])
+@pytest.mark.parametrize(
+    "kw,fragments",
+    [
+        (dict(step_rule="newton"), ["step_rule", "newton"]),
+        (dict(step_rule="Paper"), ["step_rule"]),
+        (dict(cost_model="task_space"), ["cost_model", "task_space"]),
+        (dict(cov_ini=0.0), ["cov_ini"]),
+        (dict(cov_ini=-1.0), ["cov_ini"]),
+        (dict(cov_ini=NAN), ["cov_ini"]),
+        (dict(cov_ini=INF), ["cov_ini"]),
+        (dict(epsilon=0.0), ["epsilon"]),
+        (dict(epsilon=-5.0), ["epsilon"]),
+        (dict(epsilon=NAN), ["epsilon"]),
+        (dict(epsilon=INF), ["epsilon"]),
+        (dict(horizon=0), ["horizon"]),
+        (dict(n_samples=1), ["n_samples"]),
+        (dict(ridge=-1.0), ["ridge"]),
+        (dict(margin=-1.0), ["margin"]),
+        (dict(u0=np.array([0.0, NAN])), ["u0"]),
+        (dict(u0=np.zeros((2, 2))), ["u0"]),
+    ],
+)
 def test_learner_bad_settings(kw, fragments):
     expect(ValueError, lambda: learner(**kw), *fragments)
 
@@ -424,16 +459,19 @@ def test_learner_tell_message_names_the_argument_and_the_expected_shape():
     expect(ValueError, lambda: L.tell(X[:, :2], U, C), "states: expected (N, T+1, n) = (40, 3, 7), got (40, 2, 7)")
 
 
-@pytest.mark.parametrize("which,shape,fragments", [
-    ("states", (40, 3, 6), ["states: expected (N, T+1, n) = (40, 3, 7), got (40, 3, 6)"]),
-    ("states", (40, 4, 7), ["states: expected (N, T+1, n) = (40, 4, 7)", "got (40, 4, 7)"]),
-    ("states", (40, 21), ["states", "(N, T+1, n)"]),
-    ("actions", (40, 2, 6), ["actions: expected (N, T, m) = (40, 2, 7), got (40, 2, 6)"]),
-    ("actions", (39, 2, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (39, 2, 7)"]),
-    ("actions", (40, 14), ["actions", "(N, T, m)"]),
-    ("costs", (40, 2), ["costs: expected (N, T+1) = (40, 3), got (40, 2)"]),
-    ("costs", (40, 3, 1), ["costs: expected (N, T+1) = (40, 3), got (40, 3, 1)"]),
-])
+@pytest.mark.parametrize(
+    "which,shape,fragments",
+    [
+        ("states", (40, 3, 6), ["states: expected (N, T+1, n) = (40, 3, 7), got (40, 3, 6)"]),
+        ("states", (40, 4, 7), ["states: expected (N, T+1, n) = (40, 4, 7)", "got (40, 4, 7)"]),
+        ("states", (40, 21), ["states", "(N, T+1, n)"]),
+        ("actions", (40, 2, 6), ["actions: expected (N, T, m) = (40, 2, 7), got (40, 2, 6)"]),
+        ("actions", (39, 2, 7), ["actions: expected (N, T, m) = (40, 2, 7), got (39, 2, 7)"]),
+        ("actions", (40, 14), ["actions", "(N, T, m)"]),
+        ("costs", (40, 2), ["costs: expected (N, T+1) = (40, 3), got (40, 2)"]),
+        ("costs", (40, 3, 1), ["costs: expected (N, T+1) = (40, 3), got (40, 3, 1)"]),
+    ],
+)
 def test_learner_tell_shapes(which, shape, fragments):
     if which == "states" and shape == (40, 4, 7):
         fragments = ["states: expected (N, T+1, n) = (40, 3, 7), got (40, 4, 7)"]

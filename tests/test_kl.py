@@ -21,8 +21,7 @@ def spd(rng, k, floor=0.3, scale=1.0):
 
 
 def random_model(rng, with_cost=True):
-    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.6 * rng.standard_normal((T, n, m))],
-                       axis=2)
+    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.6 * rng.standard_normal((T, n, m))], axis=2)
     f = 0.3 * rng.standard_normal((T, n))
     dyn_cov = np.stack([spd(rng, n, scale=0.05) for _ in range(T)])
     if with_cost:
@@ -95,13 +94,13 @@ def joint_gaussian(model, ctrl):
         A = np.linalg.cholesky(ctrl.cov[t])
         mean_u = ctrl.K[t] @ mean_x + ctrl.k[t]
         Lu = ctrl.K[t] @ Lx
-        Lu[:, col:col + m] += A
+        Lu[:, col : col + m] += A
         col += m
         W = np.linalg.cholesky(model.dyn_cov[t])
         Fx, Fu = model.F[t][:, :n], model.F[t][:, n:]
         mean_x = Fx @ mean_x + Fu @ mean_u + model.f[t]
         Lx = Fx @ Lx + Fu @ Lu
-        Lx[:, col:col + n] += W
+        Lx[:, col : col + n] += W
         col += n
         means += [mean_u, mean_x]
         maps += [Lu, Lx]
@@ -216,8 +215,8 @@ def test_state_marginals_match_exact_propagation():
     mu, S = joint_gaussian(model, ctrl)
     for t in range(T + 1):
         i = t * (n + m)
-        np.testing.assert_allclose(means[t], mu[i:i + n], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(covs[t], S[i:i + n, i:i + n], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(means[t], mu[i : i + n], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(covs[t], S[i : i + n, i : i + n], rtol=1e-9, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -260,8 +259,9 @@ def indefinite_model(rng, concavity):
     base = random_model(rng)
     cost_zz = base.cost_zz.copy()
     cost_zz[T - 1][n:, n:] -= concavity * np.eye(m)
-    return ilqg_rs.LocalModel(base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx,
-                              base.final_x, base.x0_mean, base.x0_cov)
+    return ilqg_rs.LocalModel(
+        base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx, base.final_x, base.x0_mean, base.x0_cov
+    )
 
 
 def test_solve_eta_inactive_bound_returns_the_pd_boundary():
@@ -281,9 +281,17 @@ def test_solve_eta_inactive_bound_returns_the_pd_boundary():
 def test_pd_boundary_of_a_scalar_problem():
     """x_1 = x_0 + u_0, final cost -x_1^2 (final_xx = -2), old S = 1: Q_uu = -2/eta + 1,
     PD exactly for eta > 2."""
-    model = ilqg_rs.LocalModel(np.array([[[1.0, 1.0]]]), np.zeros((1, 1)), np.zeros((1, 1, 1)),
-                               np.zeros((1, 2, 2)), np.zeros((1, 2)), np.array([[-2.0]]), np.zeros(1),
-                               np.zeros(1), np.zeros((1, 1)))
+    model = ilqg_rs.LocalModel(
+        np.array([[[1.0, 1.0]]]),
+        np.zeros((1, 1)),
+        np.zeros((1, 1, 1)),
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 2)),
+        np.array([[-2.0]]),
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros((1, 1)),
+    )
     old = ilqg_rs.LinearGaussian(np.zeros((1, 1, 1)), np.zeros((1, 1)), np.ones((1, 1, 1)))
     _, eta, kl = ilqg_rs.solve_eta(model, old, 1e9)
     assert 2.0 < eta <= 2.0 * 1.0101
@@ -314,11 +322,13 @@ def test_controller_model_mismatch_is_a_value_error():
     model = random_model(rng)
     other = ilqg_rs.LinearGaussian(np.zeros((T + 1, m, n)), np.zeros((T + 1, m)), np.stack([np.eye(m)] * (T + 1)))
     good = random_controller(rng)
-    for call in (lambda: ilqg_rs.kl_divergence(other, good, model),
-                 lambda: ilqg_rs.kl_divergence(good, other, model),
-                 lambda: ilqg_rs.state_marginals(model, other),
-                 lambda: ilqg_rs.backward(model, other, 1.0),
-                 lambda: ilqg_rs.solve_eta(model, other, 1.0)):
+    for call in (
+        lambda: ilqg_rs.kl_divergence(other, good, model),
+        lambda: ilqg_rs.kl_divergence(good, other, model),
+        lambda: ilqg_rs.state_marginals(model, other),
+        lambda: ilqg_rs.backward(model, other, 1.0),
+        lambda: ilqg_rs.solve_eta(model, other, 1.0),
+    ):
         with pytest.raises(ValueError):
             call()
 
@@ -327,8 +337,17 @@ def test_kl_and_marginals_with_a_fixed_start_and_noise_free_dynamics():
     """x0_cov = 0 and dyn_cov = 0 (PSD, singular): only the action noise spreads the states."""
     rng = np.random.default_rng(61)
     base = random_model(rng)
-    model = ilqg_rs.LocalModel(base.F, base.f, np.zeros((T, n, n)), base.cost_zz, base.cost_z, base.final_xx,
-                               base.final_x, base.x0_mean, np.zeros((n, n)))
+    model = ilqg_rs.LocalModel(
+        base.F,
+        base.f,
+        np.zeros((T, n, n)),
+        base.cost_zz,
+        base.cost_z,
+        base.final_xx,
+        base.final_x,
+        base.x0_mean,
+        np.zeros((n, n)),
+    )
     old = random_controller(rng)
     new = random_controller(rng, base=old)
     rs = np.random.default_rng(62)

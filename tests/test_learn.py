@@ -291,8 +291,7 @@ def test_rollouts_are_counted(counted_run):
     assert n == 40 and learner.horizon == 3  # the "state" model's recommended defaults
     # total = sum of the per-iteration rollouts = what the environment actually ran
     assert history.rollouts == sum(row["rollouts"] for row in history.rows) == env.count
-    assert [row["total_rollouts"] for row in history.rows] == list(
-        np.cumsum([row["rollouts"] for row in history.rows]))
+    assert [row["total_rollouts"] for row in history.rows] == list(np.cumsum([row["rollouts"] for row in history.rows]))
     batches = [c for c in env.calls if not c[1]]
     noise_free = [c for c in env.calls if c[1]]
     assert all(c[0] == n for c in batches)
@@ -558,6 +557,8 @@ def test_paper_and_gps_step_rules_through_learn(env_r, rule, seed):
 
 @pytest.mark.parametrize("rule", ["paper", "gps"])
 def test_paper_and_gps_reach_the_tolerance_on_some_seed(env_r, rule):
-    reached = [ilqg_rs.learn(env_r, ilqg_rs.Learner(env_r.x0, step_rule=rule, seed=s), progress=False).converged
-               for s in (0, 1)]
+    reached = [
+        ilqg_rs.learn(env_r, ilqg_rs.Learner(env_r.x0, step_rule=rule, seed=s), progress=False).converged
+        for s in (0, 1)
+    ]
     assert any(reached)

@@ -91,8 +91,22 @@ def test_initial_controller():
 # ---------------------------------------------------------------------------------------------
 
 
-FIELDS = ["iteration", "step_rule", "accepted", "epsilon", "next_epsilon", "eta", "kl", "batch_cost",
-          "noise_free_cost", "rollouts", "candidate_epsilons", "candidate_costs", "cost_r2", "message"]
+FIELDS = [
+    "iteration",
+    "step_rule",
+    "accepted",
+    "epsilon",
+    "next_epsilon",
+    "eta",
+    "kl",
+    "batch_cost",
+    "noise_free_cost",
+    "rollouts",
+    "candidate_epsilons",
+    "candidate_costs",
+    "cost_r2",
+    "message",
+]
 
 
 def check_to_dict(update):
@@ -412,8 +426,17 @@ def test_noise_is_standard_normal_and_fresh_on_each_call():
 def test_pickle_a_backward_controller_with_an_ill_conditioned_covariance():
     """x_1 = u, final cost 100 (x_a + x_b)^2: at eta = ETA_MIN, Q_uu = diag-ish(4e10, 1), so the
     covariance has condition number ~2e10 - the situation of joints with no first-order effect."""
-    model = ilqg_rs.LocalModel([[[0, 0, 1, 0], [0, 0, 0, 1]]], [[0, 0]], np.zeros((1, 2, 2)), np.zeros((1, 4, 4)),
-                               np.zeros((1, 4)), 100.0 * np.ones((2, 2)), [0, 0], [0, 0], np.zeros((2, 2)))
+    model = ilqg_rs.LocalModel(
+        [[[0, 0, 1, 0], [0, 0, 0, 1]]],
+        [[0, 0]],
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 4, 4)),
+        np.zeros((1, 4)),
+        100.0 * np.ones((2, 2)),
+        [0, 0],
+        [0, 0],
+        np.zeros((2, 2)),
+    )
     prev = ilqg_rs.LinearGaussian(np.zeros((1, 2, 2)), np.zeros((1, 2)), [np.eye(2)])
     ctrl = ilqg_rs.backward(model, prev, ilqg_rs.ETA_MIN)
     assert np.linalg.cond(ctrl.cov[0]) > 1e9

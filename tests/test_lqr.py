@@ -27,9 +27,7 @@ def spd(rng, k, floor=0.5, scale=1.0):
 def random_problem(seed, n, m, T):
     """A random affine time-varying system with quadratic costs (cross terms included)."""
     rng = np.random.default_rng(seed)
-    F = np.concatenate(
-        [np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.7 * rng.standard_normal((T, n, m))], axis=2
-    )
+    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.7 * rng.standard_normal((T, n, m))], axis=2)
     f = 0.5 * rng.standard_normal((T, n))
     cost_zz = np.stack([spd(rng, n + m, floor=0.3) for _ in range(T)])  # full blocks: x-u cross terms
     cost_z = rng.standard_normal((T, n + m))
@@ -104,7 +102,7 @@ def stacked_qp_policy(F, f, cost_zz, cost_z, final_xx, final_x, start):
 
     for i, t in enumerate(range(start, T)):
         U = np.zeros((m, dim))
-        U[:, n + i * m: n + (i + 1) * m] = np.eye(m)
+        U[:, n + i * m : n + (i + 1) * m] = np.eye(m)
         Z = np.vstack([X, U])
         add_quadratic(Z, cost_zz[t], cost_z[t])
         X = F[t] @ Z
@@ -183,8 +181,10 @@ def test_old_controller_influence_vanishes_as_eta_goes_to_zero(n, m, T, seed):
     model, prev, _ = random_problem(seed, n, m, T)
     rng = np.random.default_rng(seed + 100)
     other = ilqg_rs.LinearGaussian(
-        rng.standard_normal((T, m, n)), 3.0 * rng.standard_normal((T, m)),
-        np.stack([spd(rng, m, floor=0.2, scale=4.0) for _ in range(T)]))
+        rng.standard_normal((T, m, n)),
+        3.0 * rng.standard_normal((T, m)),
+        np.stack([spd(rng, m, floor=0.2, scale=4.0) for _ in range(T)]),
+    )
     a = ilqg_rs.backward(model, prev, 1e-9)
     b = ilqg_rs.backward(model, other, 1e-9)
     assert_close(a.K, b.K, 1e-6)
@@ -252,8 +252,9 @@ def indefinite_problem():
     model, prev, a = random_problem(seed, n, m, T)
     cost_zz = a["cost_zz"].copy()
     cost_zz[1, n:, n:] -= 50.0 * np.eye(m)  # stage 1 strongly concave in u
-    model = ilqg_rs.LocalModel(a["F"], a["f"], model.dyn_cov, cost_zz, a["cost_z"], a["final_xx"], a["final_x"],
-                               model.x0_mean, model.x0_cov)
+    model = ilqg_rs.LocalModel(
+        a["F"], a["f"], model.dyn_cov, cost_zz, a["cost_z"], a["final_xx"], a["final_x"], model.x0_mean, model.x0_cov
+    )
     return model, prev
 
 

@@ -74,11 +74,16 @@ class LQRProblem:
         cost_zz[:, :n, :n] = self.Q
         cost_zz[:, n:, n:] = self.R
         return ref.RefLocalModel(
-            F=np.concatenate([self.A, self.B], axis=2), f=self.c,
-            dyn_cov=np.zeros((T, n, n)), cost_zz=cost_zz,
+            F=np.concatenate([self.A, self.B], axis=2),
+            f=self.c,
+            dyn_cov=np.zeros((T, n, n)),
+            cost_zz=cost_zz,
             cost_z=np.concatenate([self.q, self.r], axis=1),
-            final_xx=self.Qf, final_x=self.qf,
-            x0_mean=np.zeros(n) if x0_mean is None else x0_mean, x0_cov=np.zeros((n, n)))
+            final_xx=self.Qf,
+            final_x=self.qf,
+            x0_mean=np.zeros(n) if x0_mean is None else x0_mean,
+            x0_cov=np.zeros((n, n)),
+        )
 
     def riccati(self, R=None, r=None):
         """Textbook discrete Riccati recursion for V(x) = 1/2 x'P x + p'x.
@@ -117,7 +122,7 @@ class LQRProblem:
         g = np.zeros(T * m)
         for t in range(T):
             E = np.zeros((m, T * m))
-            E[:, t * m:(t + 1) * m] = np.eye(m)
+            E[:, t * m : (t + 1) * m] = np.eye(m)
             H += Xm.T @ self.Q[t] @ Xm + E.T @ R[t] @ E
             g += Xm.T @ (self.Q[t] @ xv + self.q[t]) + E.T @ r[t]
             Xm = self.A[t] @ Xm + self.B[t] @ E
@@ -154,8 +159,7 @@ def test_backward_tiny_eta_is_lqr(T, n, m):
     np.testing.assert_allclose(new.k, l, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(new.cov / eta, Hinv, rtol=1e-6, atol=1e-7)
     for x0 in rng.standard_normal((3, n)):
-        np.testing.assert_allclose(lqr.mean_rollout(new, x0), lqr.open_loop_optimum(x0),
-                                   rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(lqr.mean_rollout(new, x0), lqr.open_loop_optimum(x0), rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("eta", [0.05, 1.0, 30.0])
@@ -180,9 +184,9 @@ def test_backward_any_eta_is_lqr_with_prior_on_u(eta):
     np.testing.assert_allclose(new.k, l, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(new.cov, Hinv, rtol=1e-9, atol=1e-12)
     x0 = rng.standard_normal(n)
-    np.testing.assert_allclose(scaled.mean_rollout(new, x0),
-                               scaled.open_loop_optimum(x0, R=R_eff, r=r_eff),
-                               rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(
+        scaled.mean_rollout(new, x0), scaled.open_loop_optimum(x0, R=R_eff, r=r_eff), rtol=1e-8, atol=1e-9
+    )
 
 
 def test_backward_matches_crocoddyl_ddp():
@@ -197,13 +201,23 @@ def test_backward_matches_crocoddyl_ddp():
     prev = ref.RefLinearGaussian(np.zeros_like(prev.K), prev.k, prev.cov)
     new = ref.backward(lqr.model(), prev, eta)
     P = np.linalg.inv(prev.cov)
-    nodes = [crocoddyl.ActionModelLQR(
-        lqr.A[t], lqr.B[t], lqr.Q[t] / eta, lqr.R[t] / eta + P[t], np.zeros((n, m)),
-        lqr.c[t], lqr.q[t] / eta, lqr.r[t] / eta - P[t] @ prev.k[t]) for t in range(T)]
+    nodes = [
+        crocoddyl.ActionModelLQR(
+            lqr.A[t],
+            lqr.B[t],
+            lqr.Q[t] / eta,
+            lqr.R[t] / eta + P[t],
+            np.zeros((n, m)),
+            lqr.c[t],
+            lqr.q[t] / eta,
+            lqr.r[t] / eta - P[t] @ prev.k[t],
+        )
+        for t in range(T)
+    ]
     # the terminal node only contributes its state cost
     terminal = crocoddyl.ActionModelLQR(
-        np.eye(n), np.zeros((n, m)), lqr.Qf / eta, np.eye(m), np.zeros((n, m)),
-        np.zeros(n), lqr.qf / eta, np.zeros(m))
+        np.eye(n), np.zeros((n, m)), lqr.Qf / eta, np.eye(m), np.zeros((n, m)), np.zeros(n), lqr.qf / eta, np.zeros(m)
+    )
     x0 = rng.standard_normal(n)
     problem = crocoddyl.ShootingProblem(x0, nodes, terminal)
     solver = crocoddyl.SolverDDP(problem)
@@ -216,10 +230,8 @@ def test_backward_matches_crocoddyl_ddp():
         Kc, kc = np.asarray(solver.K[t]), np.asarray(solver.k[t])
         np.testing.assert_allclose(new.K[t], -Kc, rtol=1e-7, atol=1e-9)
         x = rng.standard_normal(n)  # u = us - k - K (x - xs)
-        np.testing.assert_allclose(new.K[t] @ x + new.k[t], us[t] - kc - Kc @ (x - xs[t]),
-                                   rtol=1e-7, atol=1e-8)
-        np.testing.assert_allclose(new.cov[t], np.linalg.inv(np.asarray(solver.Quu[t])),
-                                   rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(new.K[t] @ x + new.k[t], us[t] - kc - Kc @ (x - xs[t]), rtol=1e-7, atol=1e-8)
+        np.testing.assert_allclose(new.cov[t], np.linalg.inv(np.asarray(solver.Quu[t])), rtol=1e-7, atol=1e-10)
 
 
 def test_backward_huge_eta_returns_prev():
@@ -263,8 +275,17 @@ def test_backward_ill_conditioned_psd_cost_stays_pd(T):
     cost_zz[1:, :n, :n] = H
     cost_z[1:, :n] = -H @ target
     F = np.tile(np.hstack([np.zeros((n, n)), np.eye(n)]), (T, 1, 1))
-    model = ref.RefLocalModel(F, np.zeros((T, n)), np.tile(1e-4 * np.eye(n), (T, 1, 1)),
-                              cost_zz, cost_z, H, -H @ target, np.zeros(n), np.zeros((n, n)))
+    model = ref.RefLocalModel(
+        F,
+        np.zeros((T, n)),
+        np.tile(1e-4 * np.eye(n), (T, 1, 1)),
+        cost_zz,
+        cost_z,
+        H,
+        -H @ target,
+        np.zeros(n),
+        np.zeros((n, n)),
+    )
     prev = ref.RefLinearGaussian(np.zeros((T, m, n)), np.zeros((T, m)), np.tile(np.eye(m), (T, 1, 1)))
     for eta in (1e-8, 1e-6, 1e-3):
         new = ref.backward(model, prev, eta)
@@ -463,7 +484,7 @@ def test_quad_fit_gcv_regularises_underdetermined_fit():
     rng = np.random.default_rng(14)
     N, d = 40, 14
     X = rng.standard_normal((1, N, d))
-    c = np.sum(X ** 2, axis=2) + 0.1 * rng.standard_normal((1, N))
+    c = np.sum(X**2, axis=2) + 0.1 * rng.standard_normal((1, N))
     H, g, xbar, r2, rmse = ref.quad_fit(X, c, "gcv")
     assert np.all(np.isfinite(H)) and np.all(np.isfinite(g))
     assert 0.0 <= r2[0] <= 1.0 and rmse[0] > 0.0
@@ -498,23 +519,28 @@ def test_fit_rejects_bad_input():
 
 def random_model(rng, T, n, m, x0_spread=0.5, noise=0.1):
     d = n + m
-    F = np.concatenate([np.eye(n) + 0.2 * rng.standard_normal((T, n, n)),
-                        0.5 * rng.standard_normal((T, n, m))], axis=2)
+    F = np.concatenate([np.eye(n) + 0.2 * rng.standard_normal((T, n, n)), 0.5 * rng.standard_normal((T, n, m))], axis=2)
     dyn_cov = np.stack([noise * random_spd(rng, n) for _ in range(T)])
     cost_zz = np.stack([random_spd(rng, d) for _ in range(T)])
     x0c = rng.standard_normal((n, n)) * x0_spread
     return ref.RefLocalModel(
-        F=F, f=rng.standard_normal((T, n)), dyn_cov=dyn_cov, cost_zz=cost_zz,
-        cost_z=rng.standard_normal((T, d)), final_xx=random_spd(rng, n),
-        final_x=rng.standard_normal(n), x0_mean=rng.standard_normal(n), x0_cov=x0c @ x0c.T)
+        F=F,
+        f=rng.standard_normal((T, n)),
+        dyn_cov=dyn_cov,
+        cost_zz=cost_zz,
+        cost_z=rng.standard_normal((T, d)),
+        final_xx=random_spd(rng, n),
+        final_x=rng.standard_normal(n),
+        x0_mean=rng.standard_normal(n),
+        x0_cov=x0c @ x0c.T,
+    )
 
 
 def log_gauss(u, mean, cov):
     """log N(u; mean, cov) for rows u (M, m), mean (M, m)."""
     L = np.linalg.cholesky(cov)
     y = np.linalg.solve(L, (u - mean).T)
-    return (-0.5 * np.sum(y ** 2, axis=0) - np.sum(np.log(np.diag(L)))
-            - 0.5 * cov.shape[0] * np.log(2 * np.pi))
+    return -0.5 * np.sum(y**2, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * cov.shape[0] * np.log(2 * np.pi)
 
 
 def monte_carlo_kl(rng, new, prev, model, M):
@@ -612,8 +638,7 @@ def test_solve_eta_kl_decreases_with_eta():
     rng = np.random.default_rng(401)
     X, U, costs, prev = sampled_problem(rng)
     model = ref.fit(X, U, costs)
-    kls = [ref.kl_divergence(ref.backward(model, prev, eta), prev, model)
-           for eta in np.logspace(-2, 6, 9)]
+    kls = [ref.kl_divergence(ref.backward(model, prev, eta), prev, model) for eta in np.logspace(-2, 6, 9)]
     assert all(a >= b for a, b in zip(kls, kls[1:]))
 
 
@@ -632,8 +657,9 @@ def concave_model(rng, T, n, m, curvature):
     cost_zz[:, n:, n:] = -curvature * np.eye(m)
     cost_zz[:, :n, n:] = 0.0
     cost_zz[:, n:, :n] = 0.0
-    return ref.RefLocalModel(base.F, base.f, base.dyn_cov, cost_zz, base.cost_z,
-                             base.final_xx, base.final_x, base.x0_mean, base.x0_cov)
+    return ref.RefLocalModel(
+        base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx, base.final_x, base.x0_mean, base.x0_cov
+    )
 
 
 def test_solve_eta_stops_at_pd_boundary():

@@ -203,8 +203,10 @@ def test_state_cost_fit_with_the_default_ridge_follows_the_spec():
     hessians = [None] + [indefinite(rng, n) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(21, N, T, n, m, hessians)
     model = ilqg_rs.fit(X, U, costs, psd=False)  # ridge = 1e-6 in whitened coordinates
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         H, g, xbar = spec_quad_fit(X[:, t], costs[:, t], 1e-6)
         assert_close(H_fit, H, 1e-7)
         assert_close(lin_fit, g - H @ xbar, 1e-7)
@@ -223,8 +225,10 @@ def test_psd_projection_is_the_nearest_psd_matrix():
     hessians = [None] + [indefinite(rng, n) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(31, N, T, n, m, hessians)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=True)
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         H_psd = nearest_psd(hessians[t])
         assert_close(H_fit, H_psd, 1e-7)
         assert np.linalg.eigvalsh(H_fit).min() > -1e-9
@@ -351,8 +355,10 @@ def test_a_joint_held_constant_is_dropped_from_the_cost_fit():
         costs[:, t] = quad(X[:, t], H[t], b[t], 0.3)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=False)
     keep = [i for i in range(n) if i != held]
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         assert np.all(np.isfinite(H_fit)) and np.all(np.isfinite(lin_fit))
         # the held joint's row and column carry nothing
         assert np.max(np.abs(H_fit[held])) < 1e-9 and np.max(np.abs(H_fit[:, held])) < 1e-9

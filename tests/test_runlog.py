@@ -133,8 +133,16 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(t
     def attempt(server, resume=False):
         # A resumed run finds the arm where the link dropped: return_to_start lets reset()
         # bring it back through the envelope instead of refusing to start.
-        with KstArm("127.0.0.1", server.port, target=target, x0=x0, tcp_offset=R_TCP_OFFSET,
-                    envelope=envelope, return_to_start=resume, **timeouts) as arm:
+        with KstArm(
+            "127.0.0.1",
+            server.port,
+            target=target,
+            x0=x0,
+            tcp_offset=R_TCP_OFFSET,
+            envelope=envelope,
+            return_to_start=resume,
+            **timeouts,
+        ) as arm:
             learner_ = ilqg_rs.Learner(x0, cost_model="task", targets=arm.target_points, seed=1, envelope=envelope)
             return ilqg_rs.learn(arm, learner_, progress=False, log=path)
 

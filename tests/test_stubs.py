@@ -26,8 +26,16 @@ def test_stubtest_is_clean() -> None:
 def test_the_python_layer_type_checks_against_the_stub() -> None:
     pytest.importorskip("mypy")
     result = subprocess.run(
-        [sys.executable, "-m", "mypy", str(ROOT / "python" / "ilqg_rs"), "--ignore-missing-imports",
-         "--no-incremental", "--cache-dir", "/dev/null"],
+        [
+            sys.executable,
+            "-m",
+            "mypy",
+            str(ROOT / "python" / "ilqg_rs"),
+            "--ignore-missing-imports",
+            "--no-incremental",
+            "--cache-dir",
+            "/dev/null",
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -53,8 +53,9 @@ def assert_same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
 
 
 def test_expand_is_the_cartesian_product_times_seeds_and_situations():
-    specs = study.expand({"cov_ini": [1, 10, 100], "v": [0.1, 1]}, seeds=2, situations=("S", "R"),
-                         fixed={"mode": "kinematic"})
+    specs = study.expand(
+        {"cov_ini": [1, 10, 100], "v": [0.1, 1]}, seeds=2, situations=("S", "R"), fixed={"mode": "kinematic"}
+    )
     assert len(specs) == 3 * 2 * 2 * 2
     assert specs[0] == {"situation": "S", "seed": 0, "mode": "kinematic", "cov_ini": 1, "v": 0.1}
     assert specs[1] == {"situation": "S", "seed": 1, "mode": "kinematic", "cov_ini": 1, "v": 0.1}
@@ -65,7 +66,12 @@ def test_expand_is_the_cartesian_product_times_seeds_and_situations():
 
 def test_expand_accepts_seed_lists_scalars_and_one_situation():
     specs = study.expand({"cov_ini": 1.0, "step_rule": ["paper", "line_search"]}, seeds=[5, 7], situations="R")
-    assert [(s["step_rule"], s["seed"]) for s in specs] == [("paper", 5), ("paper", 7), ("line_search", 5), ("line_search", 7)]
+    assert [(s["step_rule"], s["seed"]) for s in specs] == [
+        ("paper", 5),
+        ("paper", 7),
+        ("line_search", 5),
+        ("line_search", 7),
+    ]
     assert all(s["situation"] == "R" for s in specs)
 
 
@@ -89,11 +95,22 @@ def test_expand_rejects_bad_grids(grid, fixed, message):
 
 
 def test_every_kind_of_parameter_is_known():
-    study.expand({
-        "cov_ini": [1], "epsilon": [1e3], "step_rule": ["gps"], "cost_model": ["task"], "horizon": [2],
-        "n_samples": [20], "v": [1], "alpha": [1e-5], "tolerance": [0.5], "max_iterations": [3],
-        "mode": ["kinematic"], "settle_time": [1.0],
-    })
+    study.expand(
+        {
+            "cov_ini": [1],
+            "epsilon": [1e3],
+            "step_rule": ["gps"],
+            "cost_model": ["task"],
+            "horizon": [2],
+            "n_samples": [20],
+            "v": [1],
+            "alpha": [1e-5],
+            "tolerance": [0.5],
+            "max_iterations": [3],
+            "mode": ["kinematic"],
+            "settle_time": [1.0],
+        }
+    )
 
 
 # ---------------------------------------------------------------- running
@@ -120,8 +137,14 @@ def test_one_row_per_run_with_the_outcome():
 
 
 def test_task_model_runs_get_their_targets():
-    frame = study.run({"cost_model": ["task"]}, seeds=1, situations=("R",), executor=cf.ThreadPoolExecutor(1),
-                      fixed={"max_iterations": 10}, progress=False)
+    frame = study.run(
+        {"cost_model": ["task"]},
+        seeds=1,
+        situations=("R",),
+        executor=cf.ThreadPoolExecutor(1),
+        fixed={"max_iterations": 10},
+        progress=False,
+    )
     assert frame.loc[0, "error"] is None
     assert frame.loc[0, "converged"]
 
@@ -143,8 +166,15 @@ def test_resume_skips_completed_runs(tmp_path):
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[:2]) + "\n" + lines[3][: len(lines[3]) // 2])
     more = CountingExecutor(2)
-    grown = study.run({**SMALL, "epsilon": [1e3, 1e4]}, seeds=2, situations=("S",), executor=more, path=path,
-                      fixed=FIXED, progress=False)
+    grown = study.run(
+        {**SMALL, "epsilon": [1e3, 1e4]},
+        seeds=2,
+        situations=("S",),
+        executor=more,
+        path=path,
+        fixed=FIXED,
+        progress=False,
+    )
     assert more.calls == 8 - 2
     assert len(grown) == 8
     assert_same_rows(grown[grown["epsilon"] == 1e4].reset_index(drop=True), frame)
@@ -167,8 +197,9 @@ def test_a_failing_run_becomes_an_error_row_and_is_not_retried(tmp_path):
         study.run(grid, seeds=1, situations=("S",), executor=pool, path=path, fixed=FIXED, progress=False)
         assert pool.calls == 0
     with CountingExecutor(2) as pool:
-        study.run(grid, seeds=1, situations=("S",), executor=pool, path=path, fixed=FIXED, progress=False,
-                  retry_errors=True)
+        study.run(
+            grid, seeds=1, situations=("S",), executor=pool, path=path, fixed=FIXED, progress=False, retry_errors=True
+        )
         assert pool.calls == 1
 
 
@@ -183,8 +214,9 @@ class FailingExecutor(cf.Executor):
 
 def test_a_lost_worker_gives_error_rows_that_a_rerun_retries(tmp_path):
     path = tmp_path / "study.jsonl"
-    frame = study.run(SMALL, seeds=1, situations=("S",), executor=FailingExecutor(), path=path, fixed=FIXED,
-                      progress=False)
+    frame = study.run(
+        SMALL, seeds=1, situations=("S",), executor=FailingExecutor(), path=path, fixed=FIXED, progress=False
+    )
     assert frame["error"].str.startswith("BrokenProcessPool").all()
     assert path.read_text() == ""
     with CountingExecutor(1) as pool:
@@ -206,12 +238,22 @@ def test_a_dask_cluster_gives_the_same_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
     with cf.ThreadPoolExecutor(2) as pool:
         threads = study.run(SMALL, seeds=1, situations=("S", "R"), executor=pool, fixed=FIXED, progress=False)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        with_client = study.run(SMALL, seeds=1, situations=("S", "R"), executor=client, fixed=FIXED,
-                                progress=False, path=tmp_path / "dask.jsonl")
-        with_executor = study.run(SMALL, seeds=1, situations=("S", "R"), executor=client.get_executor(),
-                                  fixed=FIXED, progress=False)
+    with (
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        with_client = study.run(
+            SMALL,
+            seeds=1,
+            situations=("S", "R"),
+            executor=client,
+            fixed=FIXED,
+            progress=False,
+            path=tmp_path / "dask.jsonl",
+        )
+        with_executor = study.run(
+            SMALL, seeds=1, situations=("S", "R"), executor=client.get_executor(), fixed=FIXED, progress=False
+        )
     assert_same_rows(with_client, threads)
     assert_same_rows(with_executor, threads)
     assert len((tmp_path / "dask.jsonl").read_text().splitlines()) == 4
@@ -225,12 +267,12 @@ def test_a_wrong_executor_is_refused():
 def test_the_file_holds_plain_json_lines(tmp_path):
     path = tmp_path / "study.jsonl"
     with cf.ThreadPoolExecutor(1) as pool:
-        study.run({"cov_ini": [1.0]}, seeds=1, situations=("R",), executor=pool, path=path, fixed=FIXED,
-                  progress=False)
+        study.run({"cov_ini": [1.0]}, seeds=1, situations=("R",), executor=pool, path=path, fixed=FIXED, progress=False)
     (row,) = [json.loads(line) for line in path.read_text().splitlines()]
     assert row["situation"] == "R" and row["cov_ini"] == 1.0 and row["converged"] is True
     assert isinstance(row["curve"], list) and row["key"] == study.run_key(
-        {"situation": "R", "seed": 0, **FIXED, "cov_ini": 1.0})
+        {"situation": "R", "seed": 0, **FIXED, "cov_ini": 1.0}
+    )
     assert study.load(path) == [row]
 
 
@@ -248,13 +290,26 @@ def synthetic_frame() -> pd.DataFrame:
                     n_ok = {(1.0, 1e4): 3, (1.0, 1e2): 2, (100.0, 1e2): 1}.get((cov_ini, epsilon), 0)
                     ok = seed < n_ok
                     final = 0.05 if ok else 10.0 * (seed + 1) * (1 + (alpha == 1e-7))
-                    rows.append({
-                        "cov_ini": cov_ini, "v": 0.1, "epsilon": epsilon, "alpha": alpha, "situation": "S",
-                        "seed": seed, "converged": ok, "iterations": 4 + seed if ok else None,
-                        "iterations_run": 4 + seed if ok else 16, "initial_distance": 1000.0,
-                        "final_distance": final, "best_distance": final, "rollouts": 200, "wall_time": 0.1,
-                        "curve": [1000.0, final], "error": None,
-                    })
+                    rows.append(
+                        {
+                            "cov_ini": cov_ini,
+                            "v": 0.1,
+                            "epsilon": epsilon,
+                            "alpha": alpha,
+                            "situation": "S",
+                            "seed": seed,
+                            "converged": ok,
+                            "iterations": 4 + seed if ok else None,
+                            "iterations_run": 4 + seed if ok else 16,
+                            "initial_distance": 1000.0,
+                            "final_distance": final,
+                            "best_distance": final,
+                            "rollouts": 200,
+                            "wall_time": 0.1,
+                            "curve": [1000.0, final],
+                            "error": None,
+                        }
+                    )
     frame = pd.DataFrame(rows)
     other = frame.copy()
     other["situation"] = "R"

@@ -107,8 +107,10 @@ def _envelope_table(envelope, x0) -> str:
     for i in range(len(x0)):
         step = "-" if envelope.max_step is None else f"{envelope.max_step[i]:g}"
         away = "-" if envelope.max_distance is None else f"{envelope.max_distance[i]:g}"
-        lines.append(f"{i + 1:>5}  {envelope.low[i]:>10.2f}  {envelope.high[i]:>10.2f}  {step:>8}  {away:>14}"
-                     f"   [{low[i]:.2f}, {high[i]:.2f}]")
+        lines.append(
+            f"{i + 1:>5}  {envelope.low[i]:>10.2f}  {envelope.high[i]:>10.2f}  {step:>8}  {away:>14}"
+            f"   [{low[i]:.2f}, {high[i]:.2f}]"
+        )
     return "\n".join(lines)
 
 
@@ -121,29 +123,48 @@ def _arm(args: argparse.Namespace) -> int:
 
     log = RunLog(args.log)
     resuming = bool(log.records)
-    arm = KstArm(args.host, args.port, target=args.target, tcp_offset=args.tcp_offset,
-                 relative_velocity=args.relative_velocity, reply_timeout=args.reply_timeout,
-                 move_timeout=args.move_timeout, connect=False, return_to_start=resuming,
-                 x0=log.records[0]["learner"]["config"]["x0"] if resuming else None)
+    arm = KstArm(
+        args.host,
+        args.port,
+        target=args.target,
+        tcp_offset=args.tcp_offset,
+        relative_velocity=args.relative_velocity,
+        reply_timeout=args.reply_timeout,
+        move_timeout=args.move_timeout,
+        connect=False,
+        return_to_start=resuming,
+        x0=log.records[0]["learner"]["config"]["x0"] if resuming else None,
+    )
     try:
         arm.connect()  # checks the joints: at the start (or anywhere in the envelope when resuming)
         x0 = np.asarray(arm.x0, dtype=np.float64)
         limits = arm.joint_limits
-        envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + args.margin, limits[:, 1] - args.margin,
-                                          max_step=args.max_step, center=x0, max_distance=args.max_distance)
+        envelope = ilqg_rs.SafetyEnvelope(
+            limits[:, 0] + args.margin,
+            limits[:, 1] - args.margin,
+            max_step=args.max_step,
+            center=x0,
+            max_distance=args.max_distance,
+        )
         arm.envelope = envelope
         options: dict[str, Any] = {"targets": arm.target_points} if args.cost_model == "task" else {}
         learner = ilqg_rs.Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=envelope, **options)
-        print(f"KUKA Sunrise Toolbox server {args.host}:{args.port}; start joints "
-              f"{np.round(x0, 3).tolist()} degrees; target {list(args.target)} mm, "
-              f"start distance {arm.distance(arm.measure()):.2f} mm")
+        print(
+            f"KUKA Sunrise Toolbox server {args.host}:{args.port}; start joints "
+            f"{np.round(x0, 3).tolist()} degrees; target {list(args.target)} mm, "
+            f"start distance {arm.distance(arm.measure()):.2f} mm"
+        )
         if resuming:
-            print(f"resuming the run logged in {args.log} ({sum(r['kind'] == 'update' for r in log.records)} "
-                  "iterations done); the arm first returns to the start through the envelope")
+            print(
+                f"resuming the run logged in {args.log} ({sum(r['kind'] == 'update' for r in log.records)} "
+                "iterations done); the arm first returns to the start through the envelope"
+            )
         print("safety envelope (every command is clipped into it before it is sent):")
         print(_envelope_table(envelope, x0))
-        print(f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples}, "
-              f"cov_ini = {learner.cov_ini} deg^2, epsilon = {learner.epsilon_ini:g}, seed {learner.seed}")
+        print(
+            f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples}, "
+            f"cov_ini = {learner.cov_ini} deg^2, epsilon = {learner.epsilon_ini:g}, seed {learner.seed}"
+        )
         if not resuming:
             # The first batch's first commands, as they would be sent (a copy of the learner
             # draws the same noise without using up the learner's own draws).
@@ -161,8 +182,15 @@ def _arm(args: argparse.Namespace) -> int:
                 print("not started: nothing was moved")
                 return 1
         print(_header())
-        history = ilqg_rs.learn(arm, learner, tolerance=args.tolerance, max_iterations=args.max_iterations,
-                                progress=False, log=args.log, callback=lambda row: print(_line(row), flush=True))
+        history = ilqg_rs.learn(
+            arm,
+            learner,
+            tolerance=args.tolerance,
+            max_iterations=args.max_iterations,
+            progress=False,
+            log=args.log,
+            callback=lambda row: print(_line(row), flush=True),
+        )
     except ArmError as error:
         print(f"stopped: {error}", file=sys.stderr)
         print(f"every completed rollout is in {args.log}: rerun the same command to resume", file=sys.stderr)
@@ -170,8 +198,10 @@ def _arm(args: argparse.Namespace) -> int:
     finally:
         arm.close()
     outcome = "reached" if history.converged else "did not reach"
-    print(f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
-          f"{history.iterations} iterations and {history.rollouts} rollouts; log {args.log}")
+    print(
+        f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
+        f"{history.iterations} iterations and {history.rollouts} rollouts; log {args.log}"
+    )
     return 0 if history.converged else 1
 
 

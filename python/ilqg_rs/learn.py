@@ -200,12 +200,21 @@ class _Recorder:
 
         self.log = RunLog(path)
         if not self.log.records:
-            self.log.append({"kind": "start", "version": FORMAT_VERSION, "settings": settings,
-                             "initial_distance": initial_distance, "learner": learner.__getstate__()})
+            self.log.append(
+                {
+                    "kind": "start",
+                    "version": FORMAT_VERSION,
+                    "settings": settings,
+                    "initial_distance": initial_distance,
+                    "learner": learner.__getstate__(),
+                }
+            )
             return
         start = self.log.records[0]
         if not _same_learner(start["learner"], learner.__getstate__()):
-            raise ValueError(f"log: {os.fspath(path)!r} was written by a different learner (settings {start['settings']})")
+            raise ValueError(
+                f"log: {os.fspath(path)!r} was written by a different learner (settings {start['settings']})"
+            )
         state = start["learner"]
         for record in self.log.records[1:]:
             kind = record["kind"]
@@ -218,13 +227,16 @@ class _Recorder:
                 self.told_states[record["iteration"]] = (record["learner"], record["update"])
             elif kind == "rollout":
                 self.logged[(record["iteration"], record["phase"], record["index"])] = Trajectories(
-                    states=record["states"][None], actions=record["actions"][None],
+                    states=record["states"][None],
+                    actions=record["actions"][None],
                     distances=record["distances"][None],
                     tool_points=None if record["tool_points"] is None else record["tool_points"][None],
                 )
         learner.__setstate__(state)
 
-    def run(self, controller, noise: np.ndarray, iteration: int, phase: str, first: int = 0) -> tuple[Trajectories, bool]:
+    def run(
+        self, controller, noise: np.ndarray, iteration: int, phase: str, first: int = 0
+    ) -> tuple[Trajectories, bool]:
         """The rollouts of ``noise (N, T, m)`` (indices ``first, first+1, ...``), logged ones
         reused; also whether any was run now."""
         if self.log is None:
@@ -244,11 +256,18 @@ class _Recorder:
 
     def _append_rollout(self, iteration: int, phase: str, index: int, traj: Trajectories) -> None:
         assert self.log is not None
-        self.log.append({
-            "kind": "rollout", "phase": phase, "iteration": iteration, "index": index,
-            "states": traj.states[0], "actions": traj.actions[0], "distances": traj.distances[0],
-            "tool_points": None if traj.tool_points is None else traj.tool_points[0],
-        })
+        self.log.append(
+            {
+                "kind": "rollout",
+                "phase": phase,
+                "iteration": iteration,
+                "index": index,
+                "states": traj.states[0],
+                "actions": traj.actions[0],
+                "distances": traj.distances[0],
+                "tool_points": None if traj.tool_points is None else traj.tool_points[0],
+            }
+        )
 
     def told(self, iteration: int):
         """``(batch, update)`` when the log has this iteration past ``tell``, else None: the
@@ -264,12 +283,20 @@ class _Recorder:
 
     def record_told(self, iteration: int, update) -> None:
         if self.log is not None:
-            self.log.append({"kind": "told", "iteration": iteration, "update": update.to_dict(),
-                             "learner": self.learner.__getstate__()})
+            self.log.append(
+                {
+                    "kind": "told",
+                    "iteration": iteration,
+                    "update": update.to_dict(),
+                    "learner": self.learner.__getstate__(),
+                }
+            )
 
     def record_update(self, iteration: int, row: dict[str, Any]) -> None:
         if self.log is not None:
-            self.log.append({"kind": "update", "iteration": iteration, "row": row, "learner": self.learner.__getstate__()})
+            self.log.append(
+                {"kind": "update", "iteration": iteration, "row": row, "learner": self.learner.__getstate__()}
+            )
             self.logged.clear()
 
 
@@ -281,8 +308,12 @@ class _LoggedUpdate:
 
 
 def _row(traj: Trajectories, i: int) -> Trajectories:
-    return Trajectories(traj.states[i : i + 1], traj.actions[i : i + 1], traj.distances[i : i + 1],
-                        None if traj.tool_points is None else traj.tool_points[i : i + 1])
+    return Trajectories(
+        traj.states[i : i + 1],
+        traj.actions[i : i + 1],
+        traj.distances[i : i + 1],
+        None if traj.tool_points is None else traj.tool_points[i : i + 1],
+    )
 
 
 def _stack(parts: list[Trajectories]) -> Trajectories:
@@ -436,7 +467,9 @@ def learn(
             if told is None:
                 batch, _ = recorder.run(learner.controller, learner.sample_noise(), iteration, "batch")
                 costs = _core.distance_cost(batch.distances, v, alpha)
-                update = learner.tell(batch.states, batch.actions, costs, tool_points=batch.tool_points if task else None)
+                update = learner.tell(
+                    batch.states, batch.actions, costs, tool_points=batch.tool_points if task else None
+                )
                 recorder.record_told(iteration, update)
             else:
                 batch, update = told  # resumed after tell: the learner holds its state
@@ -499,4 +532,6 @@ def learn(
     finally:
         if bar is not None:
             bar.close()
-    return History(rows=rows, converged=converged, tolerance=tolerance, initial_distance=initial_distance, settings=settings)
+    return History(
+        rows=rows, converged=converged, tolerance=tolerance, initial_distance=initial_distance, settings=settings
+    )

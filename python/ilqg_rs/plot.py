@@ -87,8 +87,9 @@ def success_heatmap(
     summary = summarize(frame, by=by, situation=situation)
     block_values = list(summary.index.get_level_values(blocks).unique())
     if axes is None:
-        _, axes = plt.subplots(1, len(block_values), figsize=(3.4 * len(block_values) + 1.2, 3.8),
-                               squeeze=False, constrained_layout=True)
+        _, axes = plt.subplots(
+            1, len(block_values), figsize=(3.4 * len(block_values) + 1.2, 3.8), squeeze=False, constrained_layout=True
+        )
         axes = list(axes[0])
     axes = list(axes)
     image = None
@@ -109,7 +110,9 @@ def success_heatmap(
             for i in range(rate.shape[0]):
                 for j in range(rate.shape[1]):
                     if np.isfinite(rate.iat[i, j]):
-                        ax.text(j, i, f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}", ha="center", va="center", fontsize=8)
+                        ax.text(
+                            j, i, f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}", ha="center", va="center", fontsize=8
+                        )
     if image is not None:
         axes[0].figure.colorbar(image, ax=axes, label="success rate", shrink=0.8)
     if situation is not None:
@@ -165,8 +168,11 @@ def parameter_curves(
         raise ValueError(f"parameter: no column {parameter!r}")
     if situation is not None:
         frame = frame[frame["situation"] == situation]
-    varied = [c for c in frame.columns if c not in RESULT_COLUMNS and c not in ("situation", "seed", parameter)
-              and frame[c].map(repr).nunique() > 1]
+    varied = [
+        c
+        for c in frame.columns
+        if c not in RESULT_COLUMNS and c not in ("situation", "seed", parameter) and frame[c].map(repr).nunique() > 1
+    ]
     chosen = {}
     for column in varied:
         if baseline is not None and column in baseline:
@@ -190,8 +196,14 @@ def parameter_curves(
             for curve in curves:
                 ax.semilogy(range(len(curve)), curve, color=colour, alpha=0.25, linewidth=0.8)
         n_ok = int(group["converged"].sum())
-        ax.semilogy(range(curves.shape[1]), np.median(curves, axis=0), color=colour, marker="o", markersize=3,
-                    label=f"{parameter} = {_value_label(value)} ({n_ok}/{len(group)})")
+        ax.semilogy(
+            range(curves.shape[1]),
+            np.median(curves, axis=0),
+            color=colour,
+            marker="o",
+            markersize=3,
+            label=f"{parameter} = {_value_label(value)} ({n_ok}/{len(group)})",
+        )
     if tolerance is not None:
         ax.axhline(tolerance, color="grey", linestyle="--", linewidth=1)
     ax.set_xlabel("iteration")
@@ -219,6 +231,6 @@ def parameter_figure(
     fig, axes = plt.subplots(n_rows, 2, figsize=(11, 3.8 * n_rows), squeeze=False, constrained_layout=True)
     for ax, parameter in zip(axes.flat, parameters):
         parameter_curves(frame, parameter, situation=situation, baseline=baseline, ax=ax)
-    for ax in list(axes.flat)[len(parameters):]:
+    for ax in list(axes.flat)[len(parameters) :]:
         ax.set_visible(False)
     return fig

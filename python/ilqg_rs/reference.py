@@ -339,8 +339,10 @@ def _quad_fit(X, c, lam, min_samples_check=False):
     if min_samples_check:
         p_max = int(np.max(rs + rs * (rs + 1) // 2))
         if N < p_max + 1:
-            raise ValueError(f"states: the 'state' cost fit needs N >= {p_max + 1} samples "
-                             f"for {int(np.max(rs))} state directions, got N = {N}")
+            raise ValueError(
+                f"states: the 'state' cost fit needs N >= {p_max + 1} samples "
+                f"for {int(np.max(rs))} state directions, got N = {N}"
+            )
 
     cbar = c.mean(axis=1)
     cc = c - cbar[:, None]
@@ -396,8 +398,7 @@ def _quad_fit(X, c, lam, min_samples_check=False):
     ss_tot = np.einsum("bn,bn->b", cc, cc)
     rmse = np.sqrt(ss_res / N)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r2 = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0),
-                      np.where(ss_res == 0, 1.0, 0.0))
+        r2 = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), np.where(ss_res == 0, 1.0, 0.0))
     return H, g, xbar, r2, rmse, rs
 
 
@@ -434,8 +435,7 @@ def _solve_gram(G: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return out
 
 
-def fit(states, actions, costs, cost_model: str = "state", ridge: float = 1e-6,
-        psd: bool = True) -> RefLocalModel:
+def fit(states, actions, costs, cost_model: str = "state", ridge: float = 1e-6, psd: bool = True) -> RefLocalModel:
     """Fit the local model from N sampled trajectories.
 
     Parameters: ``states (N, T+1, n)``, ``actions (N, T, m)``, ``costs (N, T+1)``
@@ -458,8 +458,7 @@ def fit(states, actions, costs, cost_model: str = "state", ridge: float = 1e-6,
     N, T1, n = states.shape
     T = T1 - 1
     if N < 2 or T < 1 or n < 1:
-        raise ValueError(f"states: expected shape (N, T+1, n) with N >= 2, T >= 1, n >= 1, "
-                         f"got {states.shape}")
+        raise ValueError(f"states: expected shape (N, T+1, n) with N >= 2, T >= 1, n >= 1, got {states.shape}")
     actions = _array("actions", actions, (N, T, None), f"(N, T, m) = ({N}, {T}, m)")
     m = actions.shape[2]
     if m < 1:
@@ -522,8 +521,18 @@ def fit(states, actions, costs, cost_model: str = "state", ridge: float = 1e-6,
     x0c = x0 - x0_mean
     x0_cov = _sym(x0c.T @ x0c / N)
     return RefLocalModel._trusted(
-        F=F, f=f, dyn_cov=dyn_cov, cost_zz=cost_zz, cost_z=cost_z, final_xx=final_xx,
-        final_x=final_x, x0_mean=x0_mean, x0_cov=x0_cov, cost_r2=r2, cost_rmse=rmse)
+        F=F,
+        f=f,
+        dyn_cov=dyn_cov,
+        cost_zz=cost_zz,
+        cost_z=cost_z,
+        final_xx=final_xx,
+        final_x=final_x,
+        x0_mean=x0_mean,
+        x0_cov=x0_cov,
+        cost_r2=r2,
+        cost_rmse=rmse,
+    )
 
 
 # ----------------------------------------------------------------------------------------
@@ -545,8 +554,9 @@ class _Problem:
             raise ValueError("prev: expected a RefLinearGaussian")
         T, n, m = model.T, model.n, model.m
         if prev.K.shape != (T, m, n):
-            raise ValueError(f"prev.K: expected shape (T, m, n) = ({T}, {m}, {n}) to match "
-                             f"the model, got {prev.K.shape}")
+            raise ValueError(
+                f"prev.K: expected shape (T, m, n) = ({T}, {m}, {n}) to match the model, got {prev.K.shape}"
+            )
         self.model = model
         self.prev = prev
         self.T, self.n, self.m = T, n, m
@@ -633,9 +643,14 @@ class _Problem:
         dK = new.K - prev.K
         dmu = np.einsum("tij,tj->ti", dK, mus) + new.k - prev.k
         PdK = P @ dK
-        terms = (np.einsum("tij,tji->t", P, new.cov) - m + self.logdet_old - logdet_new
-                 + np.einsum("ti,tij,tj->t", dmu, P, dmu)
-                 + np.einsum("tij,tij->t", PdK @ Sigs, dK))
+        terms = (
+            np.einsum("tij,tji->t", P, new.cov)
+            - m
+            + self.logdet_old
+            - logdet_new
+            + np.einsum("ti,tij,tj->t", dmu, P, dmu)
+            + np.einsum("tij,tij->t", PdK @ Sigs, dK)
+        )
         return max(0.0, 0.5 * float(np.sum(terms)))
 
 
@@ -711,8 +726,7 @@ def solve_eta(model: RefLocalModel, prev: RefLinearGaussian, epsilon: float):
         while True:
             eta = eta * 10.0
             if eta > ETA_MAX:
-                raise NotPositiveDefinite(
-                    f"Q_uu is not positive definite for any eta <= {ETA_MAX:g}")
+                raise NotPositiveDefinite(f"Q_uu is not positive definite for any eta <= {ETA_MAX:g}")
             sol = attempt(eta)
             if sol is not None:
                 break
@@ -741,8 +755,7 @@ def solve_eta(model: RefLocalModel, prev: RefLinearGaussian, epsilon: float):
         raise NotPositiveDefinite(f"Q_uu is not positive definite at eta = {ETA_MAX:g}")
     kl_hi = prob.kl(sol_hi)
     if kl_hi > 1.1 * epsilon:
-        raise ValueError(f"epsilon: KL {kl_hi:g} at eta = {ETA_MAX:g} still exceeds "
-                         f"1.1 * epsilon = {1.1 * epsilon:g}")
+        raise ValueError(f"epsilon: KL {kl_hi:g} at eta = {ETA_MAX:g} still exceeds 1.1 * epsilon = {1.1 * epsilon:g}")
     for _ in range(200):
         if hi / lo < 1.0 + 1e-9:
             break
@@ -761,8 +774,16 @@ def solve_eta(model: RefLocalModel, prev: RefLinearGaussian, epsilon: float):
     return sol_hi, float(hi), kl_hi
 
 
-def update(states, actions, costs, prev: RefLinearGaussian, epsilon: float,
-           cost_model: str = "state", ridge: float = 1e-6, psd: bool = True) -> RefUpdate:
+def update(
+    states,
+    actions,
+    costs,
+    prev: RefLinearGaussian,
+    epsilon: float,
+    cost_model: str = "state",
+    ridge: float = 1e-6,
+    psd: bool = True,
+) -> RefUpdate:
     """One "paper" update: :func:`fit` then :func:`solve_eta` from ``prev``.
 
     ``states (N, T+1, n)``, ``actions (N, T, m)``, ``costs (N, T+1)`` sampled with the

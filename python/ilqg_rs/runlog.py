@@ -41,7 +41,9 @@ class RunLog:
     def __init__(self, path: str | os.PathLike[str]):
         self.path = os.fspath(path)
         self.records: list[dict[str, Any]] = list(self._read())
-        if self.records and (self.records[0].get("kind") != "start" or self.records[0].get("version") != FORMAT_VERSION):
+        if self.records and (
+            self.records[0].get("kind") != "start" or self.records[0].get("version") != FORMAT_VERSION
+        ):
             raise ValueError(f"log: {self.path!r} is not an ilqg_rs run log (format {FORMAT_VERSION})")
 
     def _read(self) -> Iterator[dict[str, Any]]:

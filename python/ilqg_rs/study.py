@@ -132,8 +132,10 @@ def expand(
             both ``grid`` and ``fixed``, or an empty list of values.
     """
     fixed = dict(fixed or {})
-    grid = {name: list(values) if isinstance(values, (list, tuple, range, np.ndarray)) else [values]
-            for name, values in grid.items()}
+    grid = {
+        name: list(values) if isinstance(values, (list, tuple, range, np.ndarray)) else [values]
+        for name, values in grid.items()
+    }
     _check_names(list(grid) + list(fixed))
     both = sorted(set(grid) & set(fixed))
     if both:
@@ -269,8 +271,9 @@ def load(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
 def _default_executor(max_workers: int | None) -> cf.Executor:
     # forkserver/spawn: no fork() of a multi-threaded parent (Rust, MuJoCo, Jupyter threads).
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    return cf.ProcessPoolExecutor(max_workers=max_workers or os.cpu_count() or 1,
-                                  mp_context=multiprocessing.get_context(method))
+    return cf.ProcessPoolExecutor(
+        max_workers=max_workers or os.cpu_count() or 1, mp_context=multiprocessing.get_context(method)
+    )
 
 
 def _as_executor(executor: Any) -> cf.Executor:
@@ -289,8 +292,10 @@ def _frame(rows: list[dict[str, Any]], columns: list[str]):
     frame = pd.DataFrame(rows, columns=columns)
     frame["converged"] = frame["converged"].astype(bool)
     for column in ("iterations", "iterations_run", "rollouts"):
-        frame[column] = pd.array([None if v is None or (isinstance(v, float) and math.isnan(v)) else int(v)
-                                  for v in frame[column]], dtype="Int64")
+        frame[column] = pd.array(
+            [None if v is None or (isinstance(v, float) and math.isnan(v)) else int(v) for v in frame[column]],
+            dtype="Int64",
+        )
     for column in ("initial_distance", "final_distance", "best_distance", "wall_time"):
         frame[column] = frame[column].astype(float)
     frame["error"] = frame["error"].astype(object).where(frame["error"].notna(), None)
@@ -377,10 +382,16 @@ def run(
             except Exception as exc:  # the worker died, the task could not be sent, ...
                 message = f"{type(exc).__name__}: {exc}"
                 if isinstance(exc, BrokenProcessPool):
-                    message += (" (a worker crashed, or could not start: a script must call "
-                                "study.run under `if __name__ == '__main__':`)")
-                row = {**_plain(spec), **{column: None for column in RESULT_COLUMNS},
-                       "converged": False, "error": message}
+                    message += (
+                        " (a worker crashed, or could not start: a script must call "
+                        "study.run under `if __name__ == '__main__':`)"
+                    )
+                row = {
+                    **_plain(spec),
+                    **{column: None for column in RESULT_COLUMNS},
+                    "converged": False,
+                    "error": message,
+                }
                 stored = False
             results[key] = row
             if handle is not None and stored:
@@ -453,20 +464,24 @@ def summarize(frame, by: Sequence[str] = _TABLE_AXES, situation: str | None = No
         majority = n_ok * 2 > runs
         median_iterations = float(iterations.median()) if n_ok else math.nan
         median_final = float(final.median()) if final.notna().any() else math.nan
-        return pd.Series({
-            "runs": runs,
-            "n_converged": n_ok,
-            "success_rate": n_ok / runs,
-            "converged": majority,
-            "iterations": median_iterations,
-            "final_distance": median_final,
-            "rollouts": float(rollouts.median()) if n_ok else math.nan,
-            "errors": int(group["error"].notna().sum()),
-            "value": median_iterations if majority else median_final,
-        })
+        return pd.Series(
+            {
+                "runs": runs,
+                "n_converged": n_ok,
+                "success_rate": n_ok / runs,
+                "converged": majority,
+                "iterations": median_iterations,
+                "final_distance": median_final,
+                "rollouts": float(rollouts.median()) if n_ok else math.nan,
+                "errors": int(group["error"].notna().sum()),
+                "value": median_iterations if majority else median_final,
+            }
+        )
 
-    rows = {key if isinstance(key, tuple) else (key,): one(group)
-            for key, group in frame.groupby(list(by), sort=True, dropna=False)}
+    rows = {
+        key if isinstance(key, tuple) else (key,): one(group)
+        for key, group in frame.groupby(list(by), sort=True, dropna=False)
+    }
     summary = pd.DataFrame.from_dict(rows, orient="index")
     summary.index = pd.MultiIndex.from_tuples(list(rows), names=list(by))
     summary["converged"] = summary["converged"].astype(bool)
@@ -574,8 +589,11 @@ def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
             cells.append(cell)
         lines.append("| " + " | ".join(labels + cells) + " |")
     if "count" in table.attrs:
-        lines += ["", f"Converged (majority of seeds): {table.attrs['count']}/{table.attrs['settings']} settings. "
-                  "✓: median iterations to the tolerance; otherwise the median distance left (mm)."]
+        lines += [
+            "",
+            f"Converged (majority of seeds): {table.attrs['count']}/{table.attrs['settings']} settings. "
+            "✓: median iterations to the tolerance; otherwise the median distance left (mm).",
+        ]
     return "\n".join(lines)
 
 
@@ -611,9 +629,11 @@ def style_table_i(table, caption: str | None = None):
     styler = table.style.apply(colours, axis=None)
     if caption is None and "count" in table.attrs:
         situation = table.attrs.get("situation")
-        caption = (f"Table I{f' ({situation})' if situation else ''}: "
-                   f"{table.attrs['count']}/{table.attrs['settings']} settings converge; "
-                   "green: median iterations to 0.1 mm, else median distance left (mm)")
+        caption = (
+            f"Table I{f' ({situation})' if situation else ''}: "
+            f"{table.attrs['count']}/{table.attrs['settings']} settings converge; "
+            "green: median iterations to 0.1 mm, else median distance left (mm)"
+        )
     if caption:
         styler = styler.set_caption(caption)
     return styler

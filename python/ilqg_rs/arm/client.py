@@ -131,8 +131,12 @@ class KstArm:
         cache_size: int = 100_000,
         connect: bool = True,
     ):
-        for name, value in (("connect_timeout", connect_timeout), ("reply_timeout", reply_timeout),
-                            ("move_timeout", move_timeout), ("start_tolerance", start_tolerance)):
+        for name, value in (
+            ("connect_timeout", connect_timeout),
+            ("reply_timeout", reply_timeout),
+            ("move_timeout", move_timeout),
+            ("start_tolerance", start_tolerance),
+        ):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
         if not isinstance(reconnect, int) or reconnect < 0:
@@ -157,8 +161,14 @@ class KstArm:
         given_x0 = None if x0 is None else np.array(x0, dtype=np.float64)
         # The kinematic model: forward kinematics only (its own x0 is irrelevant here).
         self.model = IiwaPositioning(
-            target, x0=given_x0, mode="kinematic", tcp_offset=tcp_offset, tool_points=tool_points,
-            target_points=target_points, model_path=model_path)
+            target,
+            x0=given_x0,
+            mode="kinematic",
+            tcp_offset=tcp_offset,
+            tool_points=tool_points,
+            target_points=target_points,
+            model_path=model_path,
+        )
         if self.model.state_dim != _N_JOINTS:
             raise ValueError(f"model_path: the KST protocol drives 7 joints, the model has {self.model.state_dim}")
         self.state_dim = self.action_dim = _N_JOINTS
@@ -177,8 +187,9 @@ class KstArm:
 
             if not hasattr(ilqg_rs, "SafetyEnvelope"):
                 raise RuntimeError("envelope: ilqg_rs.SafetyEnvelope is not available in this build; pass one")
-            envelope = ilqg_rs.SafetyEnvelope(self.joint_limits[:, 0] + joint_margin,
-                                              self.joint_limits[:, 1] - joint_margin)
+            envelope = ilqg_rs.SafetyEnvelope(
+                self.joint_limits[:, 0] + joint_margin, self.joint_limits[:, 1] - joint_margin
+            )
         if not (callable(getattr(envelope, "apply", None)) and callable(getattr(envelope, "contains", None))):
             raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
         self.envelope = envelope
@@ -229,7 +240,8 @@ class KstArm:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise ArmConnectionError(
-                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s: {last_error}")
+                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s: {last_error}"
+                )
             try:
                 sock = socket.create_connection((self.host, self.port), timeout=remaining)
                 break
@@ -265,7 +277,8 @@ class KstArm:
             raise ArmStartMismatch(
                 f"the arm reports joints {np.round(joints, 4).tolist()} degrees, {error[worst]:.4g} degrees from "
                 f"{what} {np.round(expected, 4).tolist()} at joint {worst + 1} (tolerance "
-                f"{self.start_tolerance:g}); refusing to move")
+                f"{self.start_tolerance:g}); refusing to move"
+            )
 
     def close(self) -> None:
         """Sends ``end`` (the KST application then stops) and closes the socket. Idempotent."""
@@ -306,8 +319,10 @@ class KstArm:
 
     def __repr__(self) -> str:
         state = "connected" if self.connected else "closed"
-        return (f"KstArm({self.host!r}, {self.port}, target={self.target.tolist()}, "
-                f"x0={None if self.x0 is None else self.x0.tolist()}, {state})")
+        return (
+            f"KstArm({self.host!r}, {self.port}, target={self.target.tolist()}, "
+            f"x0={None if self.x0 is None else self.x0.tolist()}, {state})"
+        )
 
     # ---------------------------------------------------------------- exchanges
 
@@ -423,8 +438,11 @@ class KstArm:
         Raises:
             ArmStartMismatch: the arm did not arrive within ``start_tolerance`` of ``x0``.
         """
-        if (self._sock is None and isinstance(self._failed, (ArmConnectionError, ArmTimeout))
-                and self._reconnects_left > 0):
+        if (
+            self._sock is None
+            and isinstance(self._failed, (ArmConnectionError, ArmTimeout))
+            and self._reconnects_left > 0
+        ):
             self._reconnects_left -= 1
             self.connect()
             self.reconnections += 1
@@ -499,9 +517,12 @@ class KstArm:
     def _check_near_start(self, x: np.ndarray) -> None:
         error = np.abs(x - self.x0)
         if not np.max(error) <= self.start_tolerance:
-            raise self._fail(ArmStartMismatch(
-                f"reset: the arm stopped at {np.round(x, 4).tolist()} degrees, {np.max(error):.4g} degrees "
-                f"from x0 (tolerance {self.start_tolerance:g})"))
+            raise self._fail(
+                ArmStartMismatch(
+                    f"reset: the arm stopped at {np.round(x, 4).tolist()} degrees, {np.max(error):.4g} degrees "
+                    f"from x0 (tolerance {self.start_tolerance:g})"
+                )
+            )
 
     def _wire_degrees(self, u: np.ndarray) -> np.ndarray:
         return np.degrees(kst.quantize(np.radians(u), self.decimals))
@@ -509,7 +530,7 @@ class KstArm:
     def _wire_radians(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Radians with ``decimals`` decimals for the envelope-approved ``safe`` (degrees), each
         joint rounded to the nearest wire value that keeps the command inside the envelope."""
-        step = 10.0 ** -self.decimals
+        step = 10.0**-self.decimals
         rad = np.radians(safe)
         wire = kst.quantize(rad, self.decimals)
         if self.envelope.contains(np.degrees(wire), x):
@@ -524,8 +545,10 @@ class KstArm:
                     wire[j] = value
                     break
             else:
-                raise _refusal(f"joint {j + 1}: no {self.decimals}-decimal radian value near {safe[j]:.6f} "
-                               "degrees lies inside the envelope")
+                raise _refusal(
+                    f"joint {j + 1}: no {self.decimals}-decimal radian value near {safe[j]:.6f} "
+                    "degrees lies inside the envelope"
+                )
         if not self.envelope.contains(np.degrees(wire), x):
             raise _refusal(f"the rounded command {np.degrees(wire).tolist()} degrees is outside the envelope")
         return wire

@@ -219,7 +219,7 @@ class FakeKstServer:
         data = text.encode("ascii")
         if faults.split:
             for i in range(0, len(data), faults.split):
-                conn.sendall(data[i: i + faults.split])
+                conn.sendall(data[i : i + faults.split])
                 time.sleep(faults.split_pause)
         else:
             conn.sendall(data)

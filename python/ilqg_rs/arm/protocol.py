@@ -179,11 +179,13 @@ def parse_fields(line: str, count: int, what: str = "reply") -> np.ndarray:
 def abc_to_matrix(a: float, b: float, c: float) -> np.ndarray:
     """KUKA's ``A, B, C`` (radians) as a rotation matrix ``Rz(A) Ry(B) Rx(C)``."""
     ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    return np.array([
-        [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
-        [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
-        [-sb, cb * sc, cb * cc],
-    ])
+    return np.array(
+        [
+            [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
+            [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
+            [-sb, cb * sc, cb * cc],
+        ]
+    )
 
 
 def matrix_to_abc(rot: np.ndarray) -> tuple[float, float, float]:

@@ -99,7 +99,7 @@ def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: expected a float array of shape {expected}") from exc
     ndim_ok = arr.ndim >= len(fixed) if leading else arr.ndim == len(fixed)
-    tail = arr.shape[arr.ndim - len(fixed):] if ndim_ok else ()
+    tail = arr.shape[arr.ndim - len(fixed) :] if ndim_ok else ()
     if not ndim_ok or any(s is not None and s != d for s, d in zip(fixed, tail)):
         raise ValueError(f"{name}: expected shape {expected}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -136,8 +136,7 @@ class _Chain:
             path.append(body)
             body = int(model.body_parentid[body])
         path.reverse()
-        first = next((i for i, b in enumerate(path)
-                      if any(int(model.jnt_bodyid[j]) == b for j in joint_ids)), None)
+        first = next((i for i, b in enumerate(path) if any(int(model.jnt_bodyid[j]) == b for j in joint_ids)), None)
         if first is None:
             raise ValueError("joint_names: none of the joints is on the path to the site")
         # ops: ("fixed", pos, rot) or ("hinge", index into q, anchor, axis, qpos0)
@@ -151,11 +150,17 @@ class _Chain:
                     raise ValueError(f"joint_names: joint {name!r} moves the site but is not listed")
                 if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
                     raise ValueError(f"joint_names: joint {name!r} is not a hinge")
-                self._ops.append(("hinge", index_of[j], model.jnt_pos[j].copy(),
-                                  model.jnt_axis[j].copy(), float(model.qpos0[model.jnt_qposadr[j]])))
+                self._ops.append(
+                    (
+                        "hinge",
+                        index_of[j],
+                        model.jnt_pos[j].copy(),
+                        model.jnt_axis[j].copy(),
+                        float(model.qpos0[model.jnt_qposadr[j]]),
+                    )
+                )
                 found.add(j)
-        missing = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
-                   for j in joint_ids if j not in found]
+        missing = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids if j not in found]
         if missing:
             raise ValueError(f"joint_names: {missing} do not move the site")
         self._ops.append(("fixed", model.site_pos[site_id].copy(), _quat_to_mat(model.site_quat[site_id])))
@@ -237,13 +242,13 @@ class IiwaPositioning:
             self.model = mujoco.MjModel.from_xml_path(str(self.model_path))
         except ValueError as exc:
             raise ValueError(f"model_path: cannot load {self.model_path}: {exc}") from exc
-        joint_names = tuple(joint_names) if joint_names is not None else tuple(
-            f"joint{i}" for i in range(1, 8))
+        joint_names = tuple(joint_names) if joint_names is not None else tuple(f"joint{i}" for i in range(1, 8))
         if len(set(joint_names)) != len(joint_names) or not joint_names:
             raise ValueError(f"joint_names: expected distinct joint names, got {joint_names}")
         self.joint_names = joint_names
-        self._joint_ids = np.array([self._lookup("joint_names", mujoco.mjtObj.mjOBJ_JOINT, name)
-                                    for name in joint_names])
+        self._joint_ids = np.array(
+            [self._lookup("joint_names", mujoco.mjtObj.mjOBJ_JOINT, name) for name in joint_names]
+        )
         self.site = site if site is not None else "flange"
         site_id = self._lookup("site", mujoco.mjtObj.mjOBJ_SITE, self.site)
         self._chain = _Chain(self.model, [int(j) for j in self._joint_ids], site_id)
@@ -252,15 +257,18 @@ class IiwaPositioning:
         self.action_dim = n
         limited = self.model.jnt_limited[self._joint_ids].astype(bool)
         #: (n, 2) joint limits in degrees, from the model (infinite for unlimited joints).
-        self.joint_limits = np.where(limited[:, None], np.degrees(self.model.jnt_range[self._joint_ids]),
-                                     [-np.inf, np.inf])
+        self.joint_limits = np.where(
+            limited[:, None], np.degrees(self.model.jnt_range[self._joint_ids]), [-np.inf, np.inf]
+        )
 
         self.target = _finite_array("target", target, (3,))
         self.x0 = _finite_array("x0", np.zeros(n) if x0 is None else x0, (n,))
         outside = (self.x0 < self.joint_limits[:, 0]) | (self.x0 > self.joint_limits[:, 1])
         if np.any(outside):
-            raise ValueError(f"x0: joints {list(np.nonzero(outside)[0] + 1)} are outside the "
-                             f"joint limits {self.joint_limits.tolist()} degrees")
+            raise ValueError(
+                f"x0: joints {list(np.nonzero(outside)[0] + 1)} are outside the "
+                f"joint limits {self.joint_limits.tolist()} degrees"
+            )
         if np.ndim(tcp_offset) == 0:
             tcp = np.array([0.0, 0.0, 1.0]) * _finite_array("tcp_offset", tcp_offset, ())
         else:
@@ -268,15 +276,17 @@ class IiwaPositioning:
         #: (3,) mm, the TCP in the flange frame.
         self.tcp_offset = tcp
         #: (P, 3) mm, the tool points in the flange frame.
-        self.tool_offsets = (tcp[None].copy() if tool_points is None
-                             else _finite_array("tool_points", tool_points, (None, 3)))
+        self.tool_offsets = (
+            tcp[None].copy() if tool_points is None else _finite_array("tool_points", tool_points, (None, 3))
+        )
         n_points = self.tool_offsets.shape[0]
         if n_points == 0:
             raise ValueError("tool_points: expected shape (P, 3) with P >= 1, got (0, 3)")
         if target_points is None:
             if n_points > 1:
-                raise ValueError(f"target_points: required with {n_points} tool_points "
-                                 f"(expected shape ({n_points}, 3))")
+                raise ValueError(
+                    f"target_points: required with {n_points} tool_points (expected shape ({n_points}, 3))"
+                )
             self.target_points = self.target[None].copy()
         else:
             self.target_points = _finite_array("target_points", target_points, (n_points, 3))
@@ -286,8 +296,7 @@ class IiwaPositioning:
         self.settle_time: float = float(settle_time)
         if max_joint_speed is None:
             if n != 7:
-                raise ValueError(f"max_joint_speed: required for an arm of {n} joints (the "
-                                 "default is the iiwa's 7)")
+                raise ValueError(f"max_joint_speed: required for an arm of {n} joints (the default is the iiwa's 7)")
             max_joint_speed = IIWA_MAX_JOINT_SPEED
         self.max_joint_speed: np.ndarray = _finite_array("max_joint_speed", max_joint_speed, (n,))
         if np.any(self.max_joint_speed <= 0):
@@ -392,8 +401,9 @@ class IiwaPositioning:
         horizon = gains.shape[0]
         for attr, shape in (("k", (horizon, m)), ("cov", (horizon, m, m))):
             if np.shape(getattr(controller, attr)) != shape:
-                raise ValueError(f"controller.{attr}: expected shape {shape}, "
-                                 f"got {np.shape(getattr(controller, attr))}")
+                raise ValueError(
+                    f"controller.{attr}: expected shape {shape}, got {np.shape(getattr(controller, attr))}"
+                )
         noise = _finite_array("noise", noise, (None, horizon, m))
         batch = noise.shape[0]
         if batch < 1:
@@ -428,9 +438,11 @@ class IiwaPositioning:
         self.close()
 
     def __repr__(self) -> str:
-        return (f"IiwaPositioning(target={self.target.tolist()}, x0={self.x0.tolist()}, "
-                f"mode={self.mode!r}, tcp_offset={self.tcp_offset.tolist()}, "
-                f"model_path={str(self.model_path)!r})")
+        return (
+            f"IiwaPositioning(target={self.target.tolist()}, x0={self.x0.tolist()}, "
+            f"mode={self.mode!r}, tcp_offset={self.tcp_offset.tolist()}, "
+            f"model_path={str(self.model_path)!r})"
+        )
 
     # ---------------------------------------------------------------- internals
 
@@ -445,20 +457,27 @@ class IiwaPositioning:
         model = self.model
         actuators = []
         for j, name in zip(self._joint_ids, self.joint_names):
-            found = [a for a in range(model.nu)
-                     if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
-                     and model.actuator_trnid[a, 0] == j]
+            found = [
+                a
+                for a in range(model.nu)
+                if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == j
+            ]
             if len(found) != 1:
-                raise ValueError(f"model_path: joint {name!r} needs exactly one actuator "
-                                 f"for physics mode, found {len(found)}")
+                raise ValueError(
+                    f"model_path: joint {name!r} needs exactly one actuator for physics mode, found {len(found)}"
+                )
             a = found[0]
             kp = model.actuator_gainprm[a, 0]
-            servo = (model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE and kp > 0
-                     and np.isclose(model.actuator_biasprm[a, 1], -kp)
-                     and model.actuator_gear[a, 0] == 1.0)
+            servo = (
+                model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+                and kp > 0
+                and np.isclose(model.actuator_biasprm[a, 1], -kp)
+                and model.actuator_gear[a, 0] == 1.0
+            )
             if not servo:
-                raise ValueError(f"model_path: the actuator of joint {name!r} is not a "
-                                 "position servo (ctrl = joint angle)")
+                raise ValueError(
+                    f"model_path: the actuator of joint {name!r} is not a position servo (ctrl = joint angle)"
+                )
             actuators.append(a)
         self._actuator_ids = np.array(actuators)
         self._qpos_adr = model.jnt_qposadr[self._joint_ids]
@@ -510,8 +529,9 @@ class IiwaPositioning:
             targets = start[rows, None, :] + fraction[..., None] * delta[rows, None, :]
             ctrl = np.tile(self._ctrl0, targets.shape[:2] + (1,))
             ctrl[..., self._actuator_ids] = np.radians(targets)
-            out, _ = self._pool.rollout(self.model, self._datas, sim[rows], ctrl,
-                                        initial_warmstart=np.zeros((len(ctrl), self.model.nv)))
+            out, _ = self._pool.rollout(
+                self.model, self._datas, sim[rows], ctrl, initial_warmstart=np.zeros((len(ctrl), self.model.nv))
+            )
             final[rows] = out[np.arange(len(ctrl)), total_steps[rows] - 1]
         joints = np.degrees(final[:, self._qpos_offset + self._qpos_adr])
         return final, joints
