@@ -23,7 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ilqg_rs import _core
-from ilqg_rs.learner import json_default
+from ilqg_rs._json import json_default, to_json
 
 
 @dataclasses.dataclass
@@ -327,10 +327,9 @@ def _stack(parts: list[Trajectories]) -> Trajectories:
 
 def _same_learner(logged: dict[str, Any], current: dict[str, Any]) -> bool:
     """Whether two learner states share their configuration (compared as exact JSON)."""
-    from ilqg_rs.learner import _to_json
 
     def canonical(config: dict[str, Any]) -> str:
-        return json.dumps(_to_json(config), sort_keys=True)
+        return json.dumps(to_json(config), sort_keys=True)
 
     return canonical(logged["config"]) == canonical(current["config"])
 

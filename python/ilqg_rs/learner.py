@@ -9,42 +9,11 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Any
-
-import numpy as np
 
 from ilqg_rs import _core
+from ilqg_rs._json import from_json, to_json
 
 _FORMAT = "ilqg_rs.Learner"
-
-
-def _to_json(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return {"__array__": value.tolist(), "shape": list(value.shape)}
-    if isinstance(value, dict):
-        return {key: _to_json(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_to_json(item) for item in value]
-    return value
-
-
-def json_default(value: Any) -> Any:
-    """``json.dump``'s ``default`` for NumPy values: arrays become lists, scalars numbers."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-def _from_json(value: Any) -> Any:
-    if isinstance(value, dict):
-        if "__array__" in value:
-            return np.asarray(value["__array__"], dtype=np.float64).reshape(value["shape"])
-        return {key: _from_json(item) for key, item in value.items()}
-    if isinstance(value, list):
-        return [_from_json(item) for item in value]
-    return value
 
 
 class Learner(_core.Learner):
@@ -100,7 +69,7 @@ class Learner(_core.Learner):
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Writes the whole learner state to ``path`` (JSON)."""
-        document = {"format": _FORMAT, "state": _to_json(self.__getstate__())}
+        document = {"format": _FORMAT, "state": to_json(self.__getstate__())}
         with open(path, "w", encoding="utf-8") as handle:
             json.dump(document, handle)
 
@@ -115,7 +84,7 @@ class Learner(_core.Learner):
             document = json.load(handle)
         if not isinstance(document, dict) or document.get("format") != _FORMAT:
             raise ValueError(f"path: {os.fspath(path)!r} is not a saved ilqg_rs.Learner")
-        state = _from_json(document["state"])
+        state = from_json(document["state"])
         learner = cls.__new__(cls, state["config"]["x0"])
         learner.__setstate__(state)
         return learner

@@ -26,7 +26,7 @@ import json
 import os
 from typing import Any, Iterator
 
-from ilqg_rs.learner import _from_json, _to_json, json_default
+from ilqg_rs._json import from_json, json_default, to_json
 
 FORMAT_VERSION = 1
 
@@ -60,11 +60,11 @@ class RunLog:
                 if number >= len(lines) - 2:
                     return  # the last line was being written when the run stopped
                 raise ValueError(f"log: {self.path!r} line {number + 1} is not JSON") from None
-            yield _from_json(record)
+            yield from_json(record)
 
     def append(self, record: dict[str, Any]) -> None:
         """Writes one record and makes it durable before returning."""
-        line = json.dumps(_to_json(record), default=json_default)
+        line = json.dumps(to_json(record), default=json_default)
         with open(self.path, "a", encoding="utf-8") as handle:
             handle.write(line + "\n")
             handle.flush()

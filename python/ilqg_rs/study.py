@@ -39,6 +39,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ilqg_rs._json import json_default, plain
+
 __all__ = [
     "PAPER_GRID",
     "PAPER_CHOICE",
@@ -156,21 +158,6 @@ def expand(
     return specs
 
 
-def _plain(value: Any) -> Any:
-    """JSON-compatible plain Python values (arrays and tuples become lists)."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, (list, tuple)):
-        return [_plain(item) for item in value]
-    if isinstance(value, dict):
-        return {str(key): _plain(item) for key, item in value.items()}
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _key_value(value: Any) -> Any:
     # 1 and 1.0 are the same setting: numbers enter the key as floats.
     if isinstance(value, bool) or value is None or isinstance(value, str):
@@ -186,7 +173,7 @@ def _key_value(value: Any) -> Any:
 
 def run_key(spec: Mapping[str, Any]) -> str:
     """The identity of a run (its parameters, situation and seed) as a canonical string."""
-    return json.dumps(_key_value(_plain(dict(spec))), sort_keys=True)
+    return json.dumps(_key_value(plain(dict(spec))), sort_keys=True)
 
 
 def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
@@ -208,7 +195,7 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
     from ilqg_rs.envs import IiwaPositioning
 
     spec = dict(spec)
-    row: dict[str, Any] = {**_plain(spec), **{column: None for column in RESULT_COLUMNS}}
+    row: dict[str, Any] = {**plain(spec), **{column: None for column in RESULT_COLUMNS}}
     row["converged"] = False
     start = time.perf_counter()
     try:
@@ -387,7 +374,7 @@ def run(
                         "study.run under `if __name__ == '__main__':`)"
                     )
                 row = {
-                    **_plain(spec),
+                    **plain(spec),
                     **{column: None for column in RESULT_COLUMNS},
                     "converged": False,
                     "error": message,
@@ -395,7 +382,7 @@ def run(
                 stored = False
             results[key] = row
             if handle is not None and stored:
-                handle.write(json.dumps({"key": key, **row}, allow_nan=False, default=_plain) + "\n")
+                handle.write(json.dumps({"key": key, **row}, allow_nan=False, default=json_default) + "\n")
                 handle.flush()
             if bar is not None:
                 bar.update(1)
