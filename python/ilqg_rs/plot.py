@@ -81,7 +81,7 @@ def success_heatmap(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ilqg_rs.study import summarize
+    from ilqg_rs.tables import summarize
 
     by = (blocks, *rows, columns)
     summary = summarize(frame, by=by, situation=situation)
