@@ -509,6 +509,60 @@ def test_v_or_alpha_disagreeing_with_the_task_model(env_r):
     assert history.settings["v"] == 1.0
 
 
+def test_the_environments_satisfy_the_protocols(env_s):
+    assert isinstance(env_s, ilqg_rs.Environment)
+    for optional in (ilqg_rs.ReportsToolPoints, ilqg_rs.HasJointLimits, ilqg_rs.BatchedRollouts):
+        assert isinstance(env_s, optional)
+    thin = ThinEnv(env_s)
+    assert isinstance(thin, ilqg_rs.Environment) and isinstance(thin, ilqg_rs.ReportsToolPoints)
+    assert not isinstance(thin, ilqg_rs.BatchedRollouts) and not isinstance(thin, ilqg_rs.HasJointLimits)
+
+
+def test_an_object_that_is_not_an_environment_is_a_type_error(env_s):
+    class NoDistance:
+        state_dim = action_dim = 7
+
+        def reset(self):
+            return env_s.x0
+
+        def step(self, u):
+            return u
+
+    with pytest.raises(TypeError, match="has no distance"):
+        ilqg_rs.learn(NoDistance(), ilqg_rs.Learner(env_s.x0, seed=0), progress=False)
+
+
+def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
+    class BatchedOnly:
+        """Tool points come with the batched rollouts only: the start pose's noise-free
+        rollout is then run, not known without moving."""
+
+        def __init__(self, env):
+            self._env = env
+            self.state_dim, self.action_dim, self.joint_limits = env.state_dim, env.action_dim, env.joint_limits
+
+        def reset(self):
+            return self._env.reset()
+
+        def step(self, u):
+            return self._env.step(u)
+
+        def distance(self, x):
+            return self._env.distance(x)
+
+        def rollouts(self, controller, noise):
+            return self._env.rollouts(controller, noise)
+
+    full = ilqg_rs.learn(env_r, task_learner(env_r, 0), progress=False)
+    batched_only = ilqg_rs.learn(BatchedOnly(env_r), task_learner(env_r, 0), progress=False)
+    assert batched_only.converged
+    np.testing.assert_array_equal(batched_only.distances, full.distances)
+    # one more rollout: the first iteration's baseline (the start pose) is rolled out
+    assert [r["rollouts"] for r in batched_only.rows] == [full.rows[0]["rollouts"] + 1] + [
+        r["rollouts"] for r in full.rows[1:]
+    ]
+
+
 def test_task_model_needs_tool_points(env_r):
     class Minimal:
         def __init__(self, env):

@@ -29,21 +29,35 @@ from ilqg_rs._core import (
     solve_eta,
     state_marginals,
 )
-from ilqg_rs.learn import History, Trajectories, learn, run_rollouts
+from ilqg_rs.environment import (
+    BatchedRollouts,
+    Environment,
+    HasJointLimits,
+    ReportsToolPoints,
+    RolloutBatch,
+)
+from ilqg_rs.history import History
 from ilqg_rs.learner import Learner
+from ilqg_rs.loop import learn
+from ilqg_rs.trajectories import Trajectories, run_rollouts
 
 __all__ = [
     "DEFAULT_ALPHA",
     "DEFAULT_V",
     "ETA_MAX",
     "ETA_MIN",
+    "BatchedRollouts",
     "EnvelopeViolation",
+    "Environment",
     "EtaSearchError",
+    "HasJointLimits",
     "History",
     "Learner",
     "LinearGaussian",
     "LocalModel",
     "NotPositiveDefinite",
+    "ReportsToolPoints",
+    "RolloutBatch",
     "SafetyEnvelope",
     "Trajectories",
     "Update",

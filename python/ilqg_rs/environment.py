@@ -1,0 +1,144 @@
+"""What :func:`ilqg_rs.learn` needs from an environment, as typing protocols.
+
+Notation: state ``x`` (n), action ``u`` (m), horizon ``T``, samples ``N``, ``P`` tool points.
+
+Required (:class:`Environment`): ``state_dim`` (n), ``action_dim`` (m), ``reset() -> x0 (n,)``,
+``step(u (m,)) -> x (n,)`` and ``distance(x) -> float`` (mm). Optional, each its own protocol:
+
+* :class:`ReportsToolPoints`: ``tool_points(x) -> (P, 3)`` mm; the task-space cost model
+  (``Learner(cost_model="task")``) needs it (or tool points in the batched rollouts);
+* :class:`HasJointLimits`: ``joint_limits``, ``(m, 2)`` rows ``[low, high]``; ``learn`` hands
+  them to a learner without ``bounds``;
+* :class:`BatchedRollouts`: ``rollouts(controller, noise (N, T, m)) -> RolloutBatch``, the fast
+  path that replaces ``N`` loops of ``reset``/``step``.
+
+``ilqg_rs.envs.IiwaPositioning`` and ``ilqg_rs.arm.KstArm`` are environments. The protocols
+are ``runtime_checkable``; the package itself tests for the optional parts with the functions
+below (by attribute, so a wrapper that forwards attributes through ``__getattr__`` keeps them:
+``isinstance`` on a protocol looks attributes up statically from Python 3.12 on).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, TypeGuard, runtime_checkable
+
+import numpy as np
+
+from ilqg_rs._core import LinearGaussian
+
+__all__ = [
+    "BatchedRollouts",
+    "Environment",
+    "HasJointLimits",
+    "ReportsToolPoints",
+    "RolloutBatch",
+    "check_environment",
+    "has_batched_rollouts",
+    "joint_limits",
+    "reports_tool_points",
+]
+
+
+@runtime_checkable
+class Environment(Protocol):
+    """The required part: sizes, a reset to the start state, one step, the task's distance."""
+
+    @property
+    def state_dim(self) -> int:
+        """n, the size of a state."""
+        ...
+
+    @property
+    def action_dim(self) -> int:
+        """m, the size of an action."""
+        ...
+
+    def reset(self) -> np.ndarray:
+        """Goes back to the start state and returns it, ``(n,)``; it must equal the learner's ``x0``."""
+        ...
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Executes the action ``u (m,)`` and returns the state reached, ``(n,)``."""
+        ...
+
+    def distance(self, x: np.ndarray) -> float:
+        """The task's distance (mm) at state ``x (n,)``: what the tolerance is compared with."""
+        ...
+
+
+@runtime_checkable
+class ReportsToolPoints(Protocol):
+    """The positions of the tool points at a state (the task-space cost model needs them)."""
+
+    def tool_points(self, x: np.ndarray) -> np.ndarray:
+        """``(P, 3)`` mm at state ``x (n,)``."""
+        ...
+
+
+@runtime_checkable
+class HasJointLimits(Protocol):
+    """The range of each action (joint limits)."""
+
+    @property
+    def joint_limits(self) -> np.ndarray | None:
+        """``(m, 2)`` rows ``[low, high]``, or None."""
+        ...
+
+
+class RolloutBatch(Protocol):
+    """What a batched ``rollouts`` returns; it may also carry ``tool_points (N, T+1, P, 3)``
+    (mm, or None)."""
+
+    @property
+    def states(self) -> np.ndarray:
+        """``(N, T+1, n)``, ``states[:, 0]`` the start state."""
+        ...
+
+    @property
+    def actions(self) -> np.ndarray:
+        """``(N, T, m)``, the actions executed."""
+        ...
+
+    @property
+    def distances(self) -> np.ndarray:
+        """``(N, T+1)`` mm, the distance of each state."""
+        ...
+
+
+@runtime_checkable
+class BatchedRollouts(Protocol):
+    """``N`` rollouts at once, each equal to a ``reset`` and ``T`` steps of
+    ``controller.act(t, x, noise[i, t])``."""
+
+    def rollouts(self, controller: LinearGaussian, noise: np.ndarray) -> RolloutBatch:
+        """``noise (N, T, m)`` standard normal; zeros give noise-free rollouts."""
+        ...
+
+
+_REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
+
+
+def check_environment(env: object) -> None:
+    """Raises ``TypeError`` naming what ``env`` lacks of :class:`Environment`."""
+    missing = [name for name in _REQUIRED if not hasattr(env, name)]
+    if missing:
+        raise TypeError(
+            f"env: {type(env).__name__} has no {', '.join(missing)}; an environment needs "
+            f"{', '.join(_REQUIRED)} (see ilqg_rs.Environment)"
+        )
+
+
+def has_batched_rollouts(env: object) -> TypeGuard[BatchedRollouts]:
+    """Whether ``env`` has the batched ``rollouts`` fast path."""
+    return hasattr(env, "rollouts")
+
+
+def reports_tool_points(env: object) -> TypeGuard[ReportsToolPoints]:
+    """Whether ``env`` reports ``tool_points(x)``."""
+    return hasattr(env, "tool_points")
+
+
+def joint_limits(env: object) -> np.ndarray | None:
+    """``env.joint_limits`` as a float64 ``(m, 2)`` array, or None when it has none."""
+    limits = getattr(env, "joint_limits", None)
+    return None if limits is None else np.asarray(limits, dtype=np.float64)

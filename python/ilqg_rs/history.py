@@ -1,0 +1,116 @@
+"""What a learning run did: one row per iteration, saved as JSON or CSV."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from typing import Any
+
+import numpy as np
+
+from ilqg_rs._json import json_default
+
+__all__ = ["History"]
+
+
+@dataclasses.dataclass
+class History:
+    """What a run did, one row per iteration.
+
+    Attributes:
+        rows: per iteration: ``iteration``, ``rollouts`` (this iteration), ``total_rollouts``,
+            ``epsilon``, ``next_epsilon``, ``eta``, ``kl``, ``accepted``, ``mean_cost`` (batch mean
+            of ``sum_t c_t``), ``distance`` (noise-free final distance of the controller kept,
+            mm), ``batch_distance`` (median final distance of the batch), ``spread`` (standard
+            deviation of the batch's final tool positions, mm, or of its final distances),
+            ``cost_r2`` (mean R² of the cost fits), ``message``.
+        converged: the noise-free distance reached ``tolerance``.
+        tolerance: mm.
+        initial_distance: distance at the start state, mm.
+        settings: the learner and cost settings of the run.
+    """
+
+    rows: list[dict[str, Any]]
+    converged: bool
+    tolerance: float
+    initial_distance: float
+    settings: dict[str, Any]
+
+    @property
+    def iterations(self) -> int:
+        """Iterations run (iterations to the tolerance when ``converged``)."""
+        return len(self.rows)
+
+    @property
+    def rollouts(self) -> int:
+        """Rollouts used in all: batches plus noise-free evaluations."""
+        return self.rows[-1]["total_rollouts"] if self.rows else 0
+
+    @property
+    def final_distance(self) -> float:
+        """Noise-free distance of the final controller, mm."""
+        return self.rows[-1]["distance"] if self.rows else self.initial_distance
+
+    @property
+    def best_distance(self) -> float:
+        return min([self.initial_distance] + [row["distance"] for row in self.rows])
+
+    @property
+    def distances(self) -> np.ndarray:
+        """Noise-free distance before the first and after each iteration, ``(iterations + 1,)``."""
+        return np.array([self.initial_distance] + [row["distance"] for row in self.rows])
+
+    def to_frame(self):
+        """The rows as a pandas DataFrame indexed by iteration."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rows).set_index("iteration")
+
+    def plot(self, ax=None, label: str | None = None):
+        """The learning curve (noise-free distance, log scale, against iterations) like the
+        paper's Figs. 3-4; returns the matplotlib Axes."""
+        from ilqg_rs.plot import learning_curve
+
+        return learning_curve(self, ax=ax, label=label)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "rollouts": self.rollouts,
+            "final_distance": self.final_distance,
+            "best_distance": self.best_distance,
+            "initial_distance": self.initial_distance,
+            "tolerance": self.tolerance,
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Writes the history as JSON (``.json``) or the rows as CSV (``.csv``)."""
+        if os.fspath(path).endswith(".csv"):
+            self.to_frame().to_csv(path)
+            return
+        document = {"summary": self.summary(), "settings": self.settings, "rows": self.rows}
+        with open(path, "w", encoding="utf-8") as handle:
+            json.dump(document, handle, indent=1, default=json_default)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> History:
+        """Reads a history written by ``save`` as JSON."""
+        with open(path, encoding="utf-8") as handle:
+            document = json.load(handle)
+        summary = document["summary"]
+        return cls(
+            rows=document["rows"],
+            converged=summary["converged"],
+            tolerance=summary["tolerance"],
+            initial_distance=summary["initial_distance"],
+            settings=document["settings"],
+        )
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "not converged"
+        return (
+            f"History({state}: {self.iterations} iterations, {self.rollouts} rollouts, "
+            f"final distance {self.final_distance:.4g} mm)"
+        )

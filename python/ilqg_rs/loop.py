@@ -1,0 +1,367 @@
+"""The learning loop: drive a ``Learner`` against an environment until the tolerance.
+
+Notation: state ``x`` (n), action ``u`` (m), horizon ``T``, samples ``N``.
+
+The environment is an :class:`ilqg_rs.Environment` (``state_dim``, ``action_dim``, ``reset()``,
+``step(u)``, ``distance(x)``), optionally with ``tool_points(x)``, ``joint_limits`` and a
+batched ``rollouts(controller, noise)`` (:mod:`ilqg_rs.environment`).
+
+Every rollout counts: the batches and every noise-free evaluation of a candidate.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from ilqg_rs import _core
+from ilqg_rs.environment import (
+    Environment,
+    check_environment,
+    has_batched_rollouts,
+    joint_limits,
+    reports_tool_points,
+)
+from ilqg_rs.history import History
+from ilqg_rs.runlog import Recorder
+from ilqg_rs.trajectories import Trajectories
+
+__all__ = ["bounds_from_environment", "cost_settings", "learn"]
+
+Row = dict[str, Any]
+
+
+def learn(
+    env: Environment,
+    learner: _core.Learner,
+    *,
+    v: float | None = None,
+    alpha: float | None = None,
+    tolerance: float = 0.1,
+    max_iterations: int = 16,
+    progress: bool = True,
+    callback: Callable[[Row], None] | None = None,
+    bounds_from_env: bool = True,
+    log: str | os.PathLike[str] | None = None,
+) -> History:
+    """Runs ``learner`` on ``env`` until the noise-free distance is below ``tolerance`` (mm)
+    or ``max_iterations`` iterations.
+
+    The measured cost is ``l(d) = d^2 + v log(d^2 + alpha)`` of each visited state's distance
+    (``ilqg_rs.distance_cost``); ``v`` and ``alpha`` default to the paper's
+    ``ilqg_rs.DEFAULT_V = 0.1`` and ``ilqg_rs.DEFAULT_ALPHA = 1e-7``, or to the task model's own
+    (``Learner(..., cost_model="task", v=..., alpha=...)``). With ``step_rule="line_search"``
+    every candidate is evaluated by one noise-free rollout (stopping early once one reaches the
+    tolerance); with the other rules the new controller gets one noise-free rollout per
+    iteration to measure its distance. All of them count in ``History.rollouts``.
+
+    When the learner has no ``bounds`` and the environment has ``joint_limits`` (an ``(m, 2)``
+    array of ``[low, high]``), the learner gets them (unless ``bounds_from_env=False``): its
+    mean commands then stay ``learner.bound_margin`` inside the joints' range.
+
+    With ``log=path``, every completed rollout is appended to the run log at ``path`` as it
+    ends, and the learner's state after each update (``ilqg_rs.runlog``). If ``path`` already
+    holds a run of the same learner (after a crash or a dropped link), the run resumes: the
+    learner takes the logged state, the completed iterations become the first rows, and the
+    rollouts already done are not repeated.
+
+    Args:
+        env: the environment (an ``ilqg_rs.Environment``).
+        learner: an ``ilqg_rs.Learner`` whose ``x0`` is the environment's start state.
+        callback: called with each iteration's row.
+        log: a run log to write, or to resume from.
+
+    Raises:
+        TypeError: ``env`` lacks a part of the environment protocol.
+        ValueError: bad arguments, the environment's sizes or start state disagree with the
+            learner's, or the log was written by a different learner.
+    """
+    _check_arguments(env, learner, tolerance, max_iterations)
+    if bounds_from_env:
+        bounds_from_environment(learner, env)
+    v, alpha = cost_settings(learner, v, alpha)
+    _check_task_needs(env, learner)
+    start = _start_state(env, learner)
+    initial_distance = float(env.distance(start))
+    settings = _settings(learner, v, alpha)
+    # A new run log, or the rows, rollouts and learner state of the run it holds.
+    recorder = Recorder(env, learner, log, settings, initial_distance)
+    run = _Run(env, learner, recorder, v, alpha, tolerance, _staying_at_start(env, learner, start, initial_distance))
+
+    rows = recorder.rows
+    total = rows[-1]["total_rollouts"] if rows else 0
+    distance = rows[-1]["distance"] if rows else initial_distance
+    converged = distance < tolerance
+    with _progress_bar(progress, max_iterations) as report:
+        while not converged and len(rows) < max_iterations:
+            iteration = len(rows) + 1
+            row = run.iteration(iteration, distance, total)
+            total, distance = row["total_rollouts"], row["distance"]
+            converged = distance < tolerance
+            rows.append(row)
+            recorder.record_update(iteration, row)
+            if callback is not None:
+                callback(row)
+            report(row)
+    return History(
+        rows=rows,
+        converged=converged,
+        tolerance=tolerance,
+        initial_distance=initial_distance,
+        settings=settings,
+    )
+
+
+# ---------------------------------------------------------------- the steps before the loop
+
+
+def _check_arguments(env: Environment, learner: _core.Learner, tolerance: float, max_iterations: int) -> None:
+    """Refuses bad arguments before any rollout."""
+    if not (math.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"tolerance: expected a positive number of mm, got {tolerance}")
+    if max_iterations < 0:
+        raise ValueError(f"max_iterations: expected >= 0, got {max_iterations}")
+    check_environment(env)
+    if (env.state_dim, env.action_dim) != (learner.state_dim, learner.action_dim):
+        raise ValueError(
+            f"env: state_dim/action_dim = ({env.state_dim}, {env.action_dim}) differ from the "
+            f"learner's ({learner.state_dim}, {learner.action_dim})"
+        )
+
+
+def bounds_from_environment(learner: _core.Learner, env: object) -> bool:
+    """Gives a learner without ``bounds`` the environment's ``joint_limits``.
+
+    The learner's mean commands then stay ``learner.bound_margin`` inside the joints' range
+    (``Learner(bounds=...)``). Nothing changes when the learner has bounds or the environment
+    has no joint limits.
+
+    Returns:
+        whether the learner's bounds were set.
+    """
+    limits = joint_limits(env)
+    if learner.bounds is not None or limits is None:
+        return False
+    learner.bounds = limits
+    return True
+
+
+def cost_settings(learner: _core.Learner, v: float | None, alpha: float | None) -> tuple[float, float]:
+    """The distance cost's ``(v, alpha)``: the task model's own, else the given values, else the
+    paper's ``DEFAULT_V`` and ``DEFAULT_ALPHA``.
+
+    Raises:
+        ValueError: a value that differs from the task model's, or a bad ``v`` or ``alpha``.
+    """
+    if learner.cost_model != "task":
+        v = _core.DEFAULT_V if v is None else v
+        alpha = _core.DEFAULT_ALPHA if alpha is None else alpha
+    else:
+        for name, given, known in (("v", v, learner.v), ("alpha", alpha, learner.alpha)):
+            if given is not None and given != known:
+                raise ValueError(
+                    f"{name}: {given} differs from the task model's {name} = {known} (set it on the Learner)"
+                )
+        assert learner.v is not None and learner.alpha is not None  # a task learner has both
+        v, alpha = learner.v, learner.alpha
+    _core.distance_cost(np.zeros(1), v, alpha)  # validates v and alpha before any rollout
+    return v, alpha
+
+
+def _check_task_needs(env: Environment, learner: _core.Learner) -> None:
+    if learner.cost_model == "task" and not (has_batched_rollouts(env) or reports_tool_points(env)):
+        raise ValueError("env: cost_model='task' needs an environment that reports tool_points")
+
+
+def _start_state(env: Environment, learner: _core.Learner) -> np.ndarray:
+    """``env.reset()``, which must be the learner's ``x0``."""
+    start = np.asarray(env.reset(), dtype=np.float64)
+    if not np.allclose(start, learner.x0, rtol=0.0, atol=1e-9):
+        raise ValueError(f"learner: x0 = {learner.x0} differs from the environment's start state {start}")
+    return start
+
+
+def _settings(learner: _core.Learner, v: float, alpha: float) -> dict[str, Any]:
+    """The learner and cost settings of the run, recorded in the history and the run log."""
+    return {
+        "horizon": learner.horizon,
+        "n_samples": learner.n_samples,
+        "cov_ini": learner.cov_ini,
+        "epsilon": learner.epsilon_ini,
+        "step_rule": learner.step_rule,
+        "cost_model": learner.cost_model,
+        "seed": learner.seed,
+        "v": v,
+        "alpha": alpha,
+    }
+
+
+def _staying_at_start(
+    env: Environment, learner: _core.Learner, start: np.ndarray, initial_distance: float
+) -> Trajectories | None:
+    """The noise-free rollout of commanding the start pose at every step, known without
+    moving; for the task model with the tool points ``(1, T+1, P, 3)``, so None when the
+    environment does not report them."""
+    horizon = learner.horizon
+    tool_points = None
+    if learner.cost_model == "task":
+        if not reports_tool_points(env):
+            return None
+        points = np.asarray(env.tool_points(start), dtype=np.float64)
+        tool_points = np.repeat(points[None, None], horizon + 1, axis=1)
+    return Trajectories(
+        states=np.repeat(start[None, None], horizon + 1, axis=1),
+        actions=np.repeat(start[None, None], horizon, axis=1),
+        distances=np.full((1, horizon + 1), initial_distance),
+        tool_points=tool_points,
+    )
+
+
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, iterations: int) -> Iterator[Callable[[Row], None]]:
+    """A tqdm bar over the iterations when ``enabled``; yields the function that reports a row."""
+    if not enabled:
+        yield lambda row: None
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=iterations, desc="learning", unit="it", leave=False)
+
+    def report(row: Row) -> None:
+        bar.update(1)
+        bar.set_postfix(distance=f"{row['distance']:.3g} mm", rollouts=row["total_rollouts"])
+
+    try:
+        yield report
+    finally:
+        bar.close()
+
+
+# ---------------------------------------------------------------- one iteration
+
+
+def _stays_at_start(controller: _core.LinearGaussian, x0: np.ndarray) -> bool:
+    """Whether the controller's mean commands exactly the start pose at every step from it
+    (and its envelope, if any, lets that command through unchanged)."""
+    envelope = controller.envelope
+    if envelope is not None and not envelope.contains(x0, x0):
+        return False
+    return bool(np.all(controller.K == 0.0) and np.all(controller.k == x0[None, :]))
+
+
+@dataclasses.dataclass
+class _Run:
+    """What every iteration of one ``learn`` call shares."""
+
+    env: Environment
+    learner: _core.Learner
+    recorder: Recorder
+    v: float
+    alpha: float
+    tolerance: float
+    #: The noise-free rollout of a controller that keeps the start pose (None: run it).
+    at_start: Trajectories | None
+
+    @property
+    def task(self) -> bool:
+        return self.learner.cost_model == "task"
+
+    def costs(self, distances: np.ndarray) -> np.ndarray:
+        return _core.distance_cost(distances, self.v, self.alpha)
+
+    def iteration(self, iteration: int, distance: float, total: int) -> Row:
+        """Runs iteration ``iteration`` from a controller at noise-free ``distance`` (mm) after
+        ``total`` rollouts: the batch, then the candidates (line search) or one evaluation;
+        returns its row."""
+        batch, update = self.batch(iteration)
+        if self.learner.step_rule == "line_search":
+            update, selected_distance, evaluations = self.candidates(iteration)
+            if selected_distance is not None:
+                distance = selected_distance
+        else:
+            distance, evaluations = self.evaluation(iteration), 1
+        used = len(batch.states) + evaluations
+        return _row(iteration, used, total + used, update, distance, batch)
+
+    def batch(self, iteration: int) -> tuple[Trajectories, Any]:
+        """The batch of the current controller and the learner's ``tell`` on it (or both from
+        the run log, when it holds this iteration past ``tell``)."""
+        told = self.recorder.told(iteration)
+        if told is not None:
+            return told  # resumed after tell: the learner holds its state
+        learner = self.learner
+        batch = self.recorder.run(learner.controller, learner.sample_noise(), iteration, "batch")
+        update = learner.tell(
+            batch.states,
+            batch.actions,
+            self.costs(batch.distances),
+            tool_points=batch.tool_points if self.task else None,
+        )
+        self.recorder.record_told(iteration, update)
+        return batch, update
+
+    def candidates(self, iteration: int) -> tuple[_core.Update, float | None, int]:
+        """Line search: one noise-free rollout of each candidate, in order, until the learner
+        has enough or one reaches the tolerance. Returns the update, the noise-free distance of
+        the candidate kept (None when none is) and the rollouts run."""
+        learner = self.learner
+        evaluated: list[Trajectories] = []
+        costs: list[np.ndarray] = []
+        evaluations = 0
+        for index, candidate in enumerate(learner.candidates):
+            is_baseline = index == 0 and learner.baseline_cost is None
+            if is_baseline and self.at_start is not None and _stays_at_start(candidate, learner.x0):
+                # Commanding the start pose keeps the arm where it is: its noise-free
+                # rollout is known without moving.
+                traj = self.at_start
+            else:
+                traj = self.noise_free(candidate, iteration, "candidate", index)
+                evaluations += 1
+            evaluated.append(traj)
+            costs.append(self.costs(traj.distances[0]))
+            if not is_baseline and traj.distances[0, -1] < self.tolerance:
+                break  # the goal is reached: the remaining candidates need no rollout
+            if learner.evaluation_complete(np.array(costs)):
+                break
+        kept = Trajectories.concatenate(evaluated)
+        update = learner.evaluate(
+            np.array(costs),
+            states=kept.states if self.task else None,
+            tool_points=kept.tool_points if self.task else None,
+        )
+        distance = None if update.selected is None else float(kept.distances[update.selected, -1])
+        return update, distance, evaluations
+
+    def evaluation(self, iteration: int) -> float:
+        """The other step rules: the noise-free final distance of the new controller."""
+        return float(self.noise_free(self.learner.controller, iteration, "evaluation", 0).distances[0, -1])
+
+    def noise_free(self, controller: _core.LinearGaussian, iteration: int, phase: str, index: int) -> Trajectories:
+        noise = np.zeros((1, self.learner.horizon, self.learner.action_dim))
+        return self.recorder.run(controller, noise, iteration, phase, index)
+
+
+def _row(iteration: int, used: int, total: int, update: Any, distance: float, batch: Trajectories) -> Row:
+    """The history row of an iteration (see ``History.rows``)."""
+    return {
+        "iteration": iteration,
+        "rollouts": used,
+        "total_rollouts": total,
+        "epsilon": update.epsilon,
+        "next_epsilon": update.next_epsilon,
+        "eta": update.eta,
+        "kl": update.kl,
+        "accepted": update.accepted,
+        "mean_cost": update.batch_cost,
+        "distance": distance,
+        "batch_distance": float(np.median(batch.distances[:, -1])),
+        "spread": batch.spread(),
+        "cost_r2": float(np.mean(update.cost_r2)) if update.cost_r2 else None,
+        "message": update.message,
+    }
