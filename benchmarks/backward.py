@@ -32,8 +32,8 @@ import argparse
 import numpy as np
 
 import ilqg_rs
-from timing import median_seconds
 from ilqg_rs import reference as ref
+from timing import median_seconds
 
 n, m = 7, 7
 

@@ -25,7 +25,7 @@ def gauss_newton(env, tolerances, h, damping, max_step, max_rollouts=2000):
     q = env.reset().copy()
     target = env.target_points[0]
     rollouts = 0
-    reached: dict[float, int | None] = {tol: None for tol in tolerances}
+    reached: dict[float, int | None] = dict.fromkeys(tolerances)
 
     def measure(joints):
         nonlocal rollouts

@@ -31,11 +31,17 @@ def run(situation: str, mode: str, cost_model: str, seed: int, tolerance: float,
     return ilqg_rs.learn(env, learner, tolerance=tolerance, progress=False)
 
 
+def median_worst(values) -> str:
+    """``median (worst)`` of a list of counts, ``-`` when empty."""
+    return f"{np.median(values):g} ({max(values)})" if values else "-"
+
+
 def table(situations, modes, cost_models, seeds, tolerance, **options) -> str:
     lines = [
         f"Tolerance {tolerance} mm, {seeds} seeds, at most 16 iterations.",
         "",
-        "| situation | mode | cost model | reached | iterations median (worst) | rollouts median (worst) | final distance median mm | wall s |",
+        "| situation | mode | cost model | reached | iterations median (worst) | rollouts median (worst) "
+        "| final distance median mm | wall s |",
         "|---|---|---|---:|---:|---:|---:|---:|",
     ]
     for cost_model in cost_models:
@@ -47,10 +53,10 @@ def table(situations, modes, cost_models, seeds, tolerance, **options) -> str:
                 ok = [h for h in histories if h.converged]
                 its = [h.iterations for h in ok]
                 ros = [h.rollouts for h in ok]
-                med = lambda v: f"{np.median(v):g} ({max(v)})" if v else "-"  # noqa: E731
                 final = np.median([h.final_distance for h in histories])
                 lines.append(
-                    f"| {situation} | {mode} | {cost_model} | {len(ok)}/{seeds} | {med(its)} | {med(ros)} | {final:.3g} | {wall:.1f} |"
+                    f"| {situation} | {mode} | {cost_model} | {len(ok)}/{seeds} | {median_worst(its)} "
+                    f"| {median_worst(ros)} | {final:.3g} | {wall:.1f} |"
                 )
     return "\n".join(lines)
 

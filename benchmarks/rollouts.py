@@ -8,14 +8,14 @@ NumPy on one thread either way).
 """
 
 import argparse
+import functools
 import os
 import time
 
 import numpy as np
 
-from ilqg_rs.envs import IiwaPositioning
-
 from ilqg_rs import LinearGaussian
+from ilqg_rs.envs import IiwaPositioning
 
 
 def initial_controller(x0, horizon):
@@ -64,7 +64,7 @@ def main():
                             mode,
                             "reset/step",
                             1,
-                            rate(lambda: one_at_a_time(env, controller, noise), args.samples, args.seconds),
+                            rate(functools.partial(one_at_a_time, env, controller, noise), args.samples, args.seconds),
                         )
                     )
                 rows.append(
@@ -72,7 +72,7 @@ def main():
                         mode,
                         "rollouts (batched)",
                         threads,
-                        rate(lambda: env.rollouts(controller, noise), args.samples, args.seconds),
+                        rate(functools.partial(env.rollouts, controller, noise), args.samples, args.seconds),
                     )
                 )
 

@@ -29,8 +29,8 @@ import argparse
 import numpy as np
 
 import ilqg_rs
-from timing import median_seconds
 from ilqg_rs import reference as ref
+from timing import median_seconds
 
 N, n, m = 40, 7, 7
 HORIZONS = (1, 10, 100)
@@ -56,6 +56,31 @@ def make_inputs(T, seed):
     return X, U, costs, (K, k, cov)
 
 
+def time_update(T, seed, epsilon, repeat):
+    """(T, Rust ms, NumPy ms, NumPy / Rust, eta, KL) of one update at horizon T; both sides
+    must reach the same eta and KL."""
+    X, U, costs, (K, k, cov) = make_inputs(T, seed)
+    prev_rs = ilqg_rs.LinearGaussian(K, k, cov)
+    prev_np = ref.RefLinearGaussian(K, k, cov)
+
+    def rust_update():
+        model = ilqg_rs.fit(X, U, costs)
+        return ilqg_rs.solve_eta(model, prev_rs, epsilon)
+
+    def numpy_update():
+        model = ref.fit(X, U, costs)
+        return ref.solve_eta(model, prev_np, epsilon)
+
+    _, eta_rs, kl_rs = rust_update()
+    _, eta_np, kl_np = numpy_update()
+    assert np.isclose(eta_rs, eta_np, rtol=1e-6, atol=0), (T, eta_rs, eta_np)
+    assert np.isclose(kl_rs, kl_np, rtol=1e-6, atol=1e-12), (T, kl_rs, kl_np)
+
+    t_rs = median_seconds(rust_update, repeat)
+    t_np = median_seconds(numpy_update, repeat)
+    return T, t_rs * 1e3, t_np * 1e3, t_np / t_rs, eta_rs, kl_rs
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15, help="timed repetitions (median)")
@@ -63,28 +88,7 @@ def main():
     ap.add_argument("--epsilon", type=float, default=10.0, help="KL bound of the update")
     args = ap.parse_args()
 
-    rows = []
-    for T in HORIZONS:
-        X, U, costs, (K, k, cov) = make_inputs(T, args.seed + T)
-        prev_rs = ilqg_rs.LinearGaussian(K, k, cov)
-        prev_np = ref.RefLinearGaussian(K, k, cov)
-
-        def rust_update():
-            model = ilqg_rs.fit(X, U, costs)
-            return ilqg_rs.solve_eta(model, prev_rs, args.epsilon)
-
-        def numpy_update():
-            model = ref.fit(X, U, costs)
-            return ref.solve_eta(model, prev_np, args.epsilon)
-
-        _, eta_rs, kl_rs = rust_update()
-        _, eta_np, kl_np = numpy_update()
-        assert np.isclose(eta_rs, eta_np, rtol=1e-6, atol=0), (T, eta_rs, eta_np)
-        assert np.isclose(kl_rs, kl_np, rtol=1e-6, atol=1e-12), (T, kl_rs, kl_np)
-
-        t_rs = median_seconds(rust_update, args.repeat)
-        t_np = median_seconds(numpy_update, args.repeat)
-        rows.append((T, t_rs * 1e3, t_np * 1e3, t_np / t_rs, eta_rs, kl_rs))
+    rows = [time_update(T, args.seed + T, args.epsilon, args.repeat) for T in HORIZONS]
 
     print(f"One update (fit + solve_eta), N = {N}, n = m = {n}, epsilon = {args.epsilon:g}, median of {args.repeat}\n")
     print("| T | Rust ms | NumPy ms | ratio (NumPy / Rust) | eta | KL |")

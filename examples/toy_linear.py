@@ -1,6 +1,7 @@
 """Drive a Learner by hand on a toy linear system: x_{t+1} = A x_t + B u_t, cost |x - goal|^2."""
 
 import numpy as np
+
 import ilqg_rs
 
 rng = np.random.default_rng(0)
@@ -20,7 +21,7 @@ def rollout(controller, noise):  # noise (N, T, m) standard normal; zeros = nois
     return x, u, np.sum((x - goal) ** 2, axis=2)
 
 
-for iteration in range(10):
+for _ in range(10):
     x, u, c = rollout(learner.controller, learner.sample_noise())
     learner.tell(x, u, c)  # fit dynamics and cost, propose candidates
     costs = [rollout(cand, np.zeros((1, 2, m)))[2][0] for cand in learner.candidates]

@@ -14,8 +14,8 @@ import pytest
 
 pytest.importorskip("ilqg_rs._core")
 
-import ilqg_rs  # noqa: E402
-from ilqg_rs import reference as ref  # noqa: E402
+import ilqg_rs
+from ilqg_rs import reference as ref
 
 N, n, m = 40, 7, 7
 HORIZONS = [1, 3, 10]
@@ -196,7 +196,7 @@ def test_singular_dynamics_fit_is_minimum_norm(T):
 
 @pytest.mark.parametrize("bad", ["nan", "shape"])
 def test_bad_input_is_value_error(bad):
-    X, U, costs, prev = make_problem(3, seed=12)
+    X, U, costs, _ = make_problem(3, seed=12)
     if bad == "nan":
         costs = costs.copy()
         costs[0, 1] = np.nan

@@ -180,9 +180,8 @@ def test_learning_over_loopback_seeds(sim, seed):
 
 def test_start_mismatch_refuses_to_move():
     other = physics_env(x0=X0 + np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]))
-    with FakeKstServer(other) as server:
-        with pytest.raises(ArmStartMismatch, match="joint 4"):
-            make_arm(server)
+    with FakeKstServer(other) as server, pytest.raises(ArmStartMismatch, match="joint 4"):
+        make_arm(server)
     assert not any(c.startswith(("jp_", "doPTP")) for c in server.commands)
     assert server.commands[-1] == "end"
     other.close()
@@ -201,7 +200,7 @@ def test_clipping_before_sending(sim):
     with FakeKstServer(sim) as server, make_arm(server, envelope=env_) as arm:
         arm.reset()
         x = arm.step(X0 + np.array([30.0, -30.0, 3.0, 0.0, 0.0, 0.0, 0.0]))
-        np.testing.assert_allclose(arm.last_command[:3], X0[:3] + [5.0, -5.0, 3.0], atol=1e-3)
+        np.testing.assert_allclose(arm.last_command[:3], X0[:3] + np.array([5.0, -5.0, 3.0]), atol=1e-3)
         x = arm.step(x + 30.0)  # max_distance 8 from the center
         assert np.all(arm.last_command <= X0 + 8.0)
         arm.reset()  # 8 degrees back with max_step 5: two moves
@@ -255,7 +254,7 @@ def test_survivable_faults(faults):
         reference = run_steps(server)
     with FakeKstServer(faulty_env, **faults) as server:
         observed = run_steps(server)
-    for a, b in zip(reference, observed):
+    for a, b in zip(reference, observed, strict=True):
         np.testing.assert_array_equal(a, b)
     reference_env.close()
     faulty_env.close()

@@ -8,8 +8,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.image  # noqa: E402
-import pytest  # noqa: E402
+import matplotlib.image
+import pytest
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ROW = re.compile(

@@ -130,7 +130,7 @@ def test_several_tool_points_mean_distance():
     offsets = np.array([[0, 0, 0], [0, 0, 100.0], [50.0, 0, 0]])
     q = np.array([10, 30, -5, -60, 20, 40, 15.0])
     probe = IiwaPositioning((0, 0, 0), tool_points=offsets, target_points=np.zeros((3, 3)))
-    targets = probe.tool_points(q) + [[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]]
+    targets = probe.tool_points(q) + np.array([[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0]])
     env = IiwaPositioning((0, 0, 0), tool_points=offsets, target_points=targets)
     assert env.distance(q) == pytest.approx(2.0)
     assert env.tool_points_batch(np.zeros((4, 2, 7))).shape == (4, 2, 3, 3)
@@ -257,7 +257,7 @@ def test_own_model_without_servos(tmp_path):
     path.write_text(xml[: xml.index("<actuator>")] + xml[xml.index("</actuator>") + 11 :])
     names = [f"arm_joint{i}" for i in range(1, 8)]
     IiwaPositioning((0, 0, 0), model_path=path, joint_names=names, site="tool0")
-    with pytest.raises(ValueError, match="model_path.*actuator"):
+    with pytest.raises(ValueError, match=r"model_path.*actuator"):
         IiwaPositioning((0, 0, 0), model_path=path, joint_names=names, site="tool0", mode="physics")
 
 
@@ -315,9 +315,9 @@ def test_rollout_errors(kinematic):
         kinematic.rollouts(controller, np.zeros((3, 1, 7)))
     with pytest.raises(ValueError, match="noise"):
         kinematic.rollouts(controller, np.full((3, 2, 7), np.nan))
-    with pytest.raises(ValueError, match="controller.K"):
+    with pytest.raises(ValueError, match=r"controller\.K"):
         kinematic.rollouts(Controller(np.zeros((2, 7, 6)), np.zeros((2, 7)), np.zeros((2, 7, 7))), np.zeros((3, 2, 7)))
-    with pytest.raises(ValueError, match="controller.cov"):
+    with pytest.raises(ValueError, match=r"controller\.cov"):
         kinematic.rollouts(Controller(np.zeros((2, 7, 7)), np.zeros((2, 7)), np.zeros((1, 7, 7))), np.zeros((3, 2, 7)))
     broken = feedback_controller(np.zeros(7), horizon=2)
     broken.k[1, 3] = np.nan

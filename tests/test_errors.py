@@ -2,6 +2,7 @@
 Rust panic (``pyo3_runtime.PanicException``, a BaseException), never a silent NaN.
 Lists, integer and non-contiguous arrays are accepted (converted to float64)."""
 
+import functools
 import math
 
 import numpy as np
@@ -16,7 +17,7 @@ def expect(exc, call, *fragments):
     """Runs ``call``; it must raise ``exc`` (not a panic) with every fragment in its message."""
     try:
         call()
-    except BaseException as e:  # noqa: BLE001 - a PanicException is a BaseException
+    except BaseException as e:  # a PanicException is a BaseException
         assert type(e).__name__ != "PanicException", f"Rust panic: {e}"
         assert isinstance(e, exc), f"expected {exc}, got {type(e).__name__}: {e}"
         message = str(e)
@@ -251,7 +252,7 @@ def test_local_model_covariances_psd_allowed_non_psd_rejected(name):
             value[1] = bad
         else:
             value = bad
-        e = expect(ValueError, lambda: make_lm(**{name: value}), name, fragment)
+        e = expect(ValueError, functools.partial(make_lm, **{name: value}), name, fragment)
         if name == "dyn_cov":
             assert "[1]" in str(e)
 
@@ -307,7 +308,7 @@ def batch(N=40, T=2, n=7, m=7, seed=4):
     ],
 )
 def test_fit_shapes(which, shape, fragments):
-    arrays = dict(zip(["states", "actions", "costs"], batch()))
+    arrays = dict(zip(["states", "actions", "costs"], batch(), strict=True))
     arrays[which] = np.zeros(shape)
     expect(ValueError, lambda: ilqg_rs.fit(arrays["states"], arrays["actions"], arrays["costs"]), *fragments)
 
@@ -315,7 +316,7 @@ def test_fit_shapes(which, shape, fragments):
 @pytest.mark.parametrize("which", ["states", "actions", "costs"])
 @pytest.mark.parametrize("bad", [NAN, INF, -INF])
 def test_fit_non_finite(which, bad):
-    arrays = dict(zip(["states", "actions", "costs"], batch()))
+    arrays = dict(zip(["states", "actions", "costs"], batch(), strict=True))
     arrays[which].flat[17] = bad
     expect(ValueError, lambda: ilqg_rs.fit(arrays["states"], arrays["actions"], arrays["costs"]), which, "NaN or Inf")
 
@@ -337,7 +338,7 @@ def test_fit_bad_options():
     expect(ValueError, lambda: ilqg_rs.fit(X, U, C, cost_model="quadratic"), "cost_model", "quadratic")
     expect(ValueError, lambda: ilqg_rs.fit(X, U, C, cost_model=""), "cost_model")
     for ridge in (-1e-6, NAN, INF):
-        expect(ValueError, lambda: ilqg_rs.fit(X, U, C, ridge=ridge), "ridge")
+        expect(ValueError, functools.partial(ilqg_rs.fit, X, U, C, ridge=ridge), "ridge")
 
 
 def test_fit_accepts_lists_and_integers():
@@ -376,7 +377,7 @@ def test_core_functions_reject_wrong_types_and_mismatched_controllers():
     ):
         expect(TypeError, call)
     for eps in (0.0, -1.0, NAN, INF):
-        expect(ValueError, lambda: ilqg_rs.solve_eta(model, ctrl, eps), "epsilon")
+        expect(ValueError, functools.partial(ilqg_rs.solve_eta, model, ctrl, eps), "epsilon")
 
 
 def test_distance_cost_inputs():
@@ -435,7 +436,7 @@ def test_learner_bad_x0():
     expect(ValueError, lambda: ilqg_rs.Learner(np.zeros(0)), "x0")
     expect(ValueError, lambda: ilqg_rs.Learner("abc"), "x0")
     for kw in (dict(horizon=-1), dict(n_samples=-3)):
-        expect((ValueError, OverflowError, TypeError), lambda: learner(**kw))
+        expect((ValueError, OverflowError, TypeError), functools.partial(learner, **kw))
 
 
 def test_learner_accepts_lists_and_integers():
@@ -476,7 +477,7 @@ def test_learner_tell_shapes(which, shape, fragments):
     if which == "states" and shape == (40, 4, 7):
         fragments = ["states: expected (N, T+1, n) = (40, 3, 7), got (40, 4, 7)"]
     L = learner()
-    arrays = dict(zip(["states", "actions", "costs"], tell_batch()))
+    arrays = dict(zip(["states", "actions", "costs"], tell_batch(), strict=True))
     arrays[which] = np.zeros(shape)
     expect(ValueError, lambda: L.tell(arrays["states"], arrays["actions"], arrays["costs"]), *fragments)
     assert L.iteration == 0 and L.candidates == []
@@ -485,7 +486,7 @@ def test_learner_tell_shapes(which, shape, fragments):
 @pytest.mark.parametrize("which", ["states", "actions", "costs"])
 def test_learner_tell_non_finite(which):
     L = learner()
-    arrays = dict(zip(["states", "actions", "costs"], tell_batch()))
+    arrays = dict(zip(["states", "actions", "costs"], tell_batch(), strict=True))
     arrays[which].flat[3] = NAN
     expect(ValueError, lambda: L.tell(arrays["states"], arrays["actions"], arrays["costs"]), which, "NaN or Inf")
     assert L.iteration == 0

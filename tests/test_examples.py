@@ -1,5 +1,6 @@
 """The README's example (examples/toy_linear.py) runs and learns the toy system."""
 
+import itertools
 import pathlib
 import subprocess
 import sys
@@ -13,4 +14,4 @@ def test_the_readme_example_learns_the_toy_system():
     costs = [float(line.split()[-1]) for line in done.stdout.splitlines()]
     assert len(costs) == 10
     assert costs[-1] < 1e-12 < costs[0]
-    assert all(later <= earlier for earlier, later in zip(costs, costs[1:]))
+    assert all(later <= earlier for earlier, later in itertools.pairwise(costs))

@@ -249,7 +249,7 @@ def test_solve_eta_inactive_bound_returns_eta_min():
     old = random_controller(rng)
     kl_min = ilqg_rs.kl_divergence(ilqg_rs.backward(model, old, ilqg_rs.ETA_MIN), old, model)
     epsilon = 2 * kl_min
-    ctrl, eta, kl = ilqg_rs.solve_eta(model, old, epsilon)
+    _, eta, kl = ilqg_rs.solve_eta(model, old, epsilon)
     assert eta == ilqg_rs.ETA_MIN
     assert kl <= 1.1 * epsilon
     assert kl == pytest.approx(kl_min, rel=1e-12)
@@ -270,7 +270,7 @@ def test_solve_eta_inactive_bound_returns_the_pd_boundary():
     old = random_controller(rng)
     with pytest.raises(ilqg_rs.NotPositiveDefinite):
         ilqg_rs.backward(model, old, ilqg_rs.ETA_MIN)
-    ctrl, eta, kl = ilqg_rs.solve_eta(model, old, 1e6)
+    _, eta, kl = ilqg_rs.solve_eta(model, old, 1e6)
     assert eta > ilqg_rs.ETA_MIN
     assert kl <= 1.1e6
     ilqg_rs.backward(model, old, eta)  # PD at eta

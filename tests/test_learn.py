@@ -13,13 +13,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import pytest  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
 
-import ilqg_rs  # noqa: E402
-from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning  # noqa: E402
+import ilqg_rs
+from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning
 
 PAPER_R_COMMAND = np.array([144.266, 25.351, 2.328, -56.812, 5.385, 24.984, 4.754])
 
@@ -134,7 +134,7 @@ def two_point_env(x0):
 def rows_equal(a, b):
     if len(a) != len(b):
         return False
-    for ra, rb in zip(a, b):
+    for ra, rb in zip(a, b, strict=True):
         if ra.keys() != rb.keys():
             return False
         for key in ra:
@@ -266,7 +266,7 @@ def test_the_line_search_stops_at_the_first_candidate_within_tolerance(counted_r
     env, _, history, marks = counted_run
     assert history.converged
     begin = marks[-2] if len(marks) > 1 else 0
-    last = [d[0] for (n, free, _), d in zip(env.calls[begin:], env.final_distances[begin:]) if free]
+    last = [d[0] for (n, free, _), d in zip(env.calls[begin:], env.final_distances[begin:], strict=True) if free]
     assert last, "the last iteration evaluated no candidate"
     assert last[-1] < history.tolerance
     assert all(d >= history.tolerance for d in last[:-1])
@@ -300,14 +300,14 @@ def test_rollouts_are_counted(counted_run):
     assert history.rollouts == n * history.iterations + len(noise_free)
     # per iteration: one batch of N plus that iteration's noise-free evaluations
     begin = 0
-    for row, end in zip(history.rows, marks):
+    for row, end in zip(history.rows, marks, strict=True):
         calls = env.calls[begin:end]
         assert calls[0][:2] == (n, False)  # the batch comes first
         assert row["rollouts"] == sum(c[0] for c in calls) == n + len(calls) - 1
         begin = end
     # every line search iteration evaluates at least one candidate and at most the search's
     assert len(learner.evaluated) == history.iterations
-    for (count, _), row in zip(learner.evaluated, history.rows):
+    for count, _ in learner.evaluated:
         assert 1 <= count <= len(learner.line_search_factors) + 2
 
 
@@ -322,7 +322,7 @@ def test_iteration_one_does_not_pay_for_the_start_baseline(counted_run):
     assert history.rows[0]["rollouts"] == learner.n_samples + count - 1
     assert len(first) - 1 == count - 1
     # later iterations pay for every evaluated candidate
-    for (count, baseline_unknown), row in zip(learner.evaluated[1:], history.rows[1:]):
+    for (count, baseline_unknown), row in zip(learner.evaluated[1:], history.rows[1:], strict=True):
         assert not baseline_unknown
         assert row["rollouts"] == learner.n_samples + count
 

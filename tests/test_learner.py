@@ -67,12 +67,14 @@ def iterate(learner):
 def test_every_step_rule_converges_on_the_kinematic_toy(rule):
     learner = make(rule)
     assert distance(learner.controller) > 1.0
-    for i in range(15):
+    iterations = 0
+    while iterations < 15:
         iterate(learner)
+        iterations += 1
         if distance(learner.controller) < 1e-3:
             break
-    assert distance(learner.controller) < 1e-3, f"{rule}: {distance(learner.controller)} after {i + 1} iterations"
-    assert learner.iteration == i + 1
+    assert distance(learner.controller) < 1e-3, f"{rule}: {distance(learner.controller)} after {iterations} iterations"
+    assert learner.iteration == iterations
 
 
 def test_initial_controller():
@@ -200,7 +202,7 @@ def test_paper_rule_rejects_a_worse_batch():
     assert up2.kl <= 1.1 * expected
     # recomputed from the last accepted batch with the controller that sampled it
     model = ilqg_rs.fit(X1, U1, C1)
-    ref, ref_eta, ref_kl = ilqg_rs.solve_eta(model, c0, expected)
+    ref, _, ref_kl = ilqg_rs.solve_eta(model, c0, expected)
     np.testing.assert_allclose(learner.controller.K, ref.K, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(learner.controller.k, ref.k, rtol=1e-10, atol=1e-10)
     assert up2.kl == pytest.approx(ref_kl, rel=1e-8)
@@ -350,7 +352,7 @@ def test_pickle_and_deepcopy_round_trip_exactly_at_every_phase(rule):
             assert clone.epsilon == learner.epsilon and clone.eta == learner.eta, phase
             assert clone.iteration == learner.iteration and clone.seed == learner.seed, phase
             assert clone.baseline_cost == learner.baseline_cost, phase
-        assert not (learner == make(rule, seed=99))
+        assert learner != make(rule, seed=99)
     if rule == "line_search":
         assert "pending 0" in names and "pending 1" in names
 

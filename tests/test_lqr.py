@@ -200,7 +200,7 @@ def surrogate_problem(a, prev, eta):
     """-log N(u; K_old x + k_old, S) = 1/2 (u - K_old x - k_old)' P (u - K_old x - k_old) + const
     expanded into a quadratic in z = [x; u]."""
     K_old, k_old, S = prev.K, prev.k, prev.cov
-    T, m, n = K_old.shape
+    T, m, _ = K_old.shape
     C = a["cost_zz"] / eta
     c = a["cost_z"] / eta
     C2 = np.zeros_like(C)

@@ -11,6 +11,7 @@ whether or not ``ilqg_rs._core`` has been built.
 """
 
 import importlib.util
+import itertools
 import pathlib
 import sys
 
@@ -90,25 +91,25 @@ class LQRProblem:
 
         P_t = Q + A'P A - A'P B (R + B'P B)^-1 B'P A,
         u_t = -(R + B'P B)^-1 (B'P A x + B'(P c + p) + r).
-        Returns gains L (T,m,n), offsets l (T,m), H_uu^-1 (T,m,m)."""
+        Returns gains K (T,m,n), offsets k (T,m), H_uu^-1 (T,m,m)."""
         R = self.R if R is None else R
         r = self.r if r is None else r
         T, n, m = self.T, self.n, self.m
         P, p = self.Qf.copy(), self.qf.copy()
-        L = np.zeros((T, m, n))
-        l = np.zeros((T, m))
+        K = np.zeros((T, m, n))
+        k = np.zeros((T, m))
         Hinv = np.zeros((T, m, m))
         for t in reversed(range(T)):
             A, B, c = self.A[t], self.B[t], self.c[t]
             H = R[t] + B.T @ P @ B
             Hi = np.linalg.inv(H)
-            L[t] = -Hi @ B.T @ P @ A
-            l[t] = -Hi @ (B.T @ (P @ c + p) + r[t])
+            K[t] = -Hi @ B.T @ P @ A
+            k[t] = -Hi @ (B.T @ (P @ c + p) + r[t])
             Hinv[t] = Hi
             P_new = self.Q[t] + A.T @ P @ A - A.T @ P @ B @ Hi @ B.T @ P @ A
-            p_new = self.q[t] + A.T @ (P @ c + p) + A.T @ P @ B @ l[t]
+            p_new = self.q[t] + A.T @ (P @ c + p) + A.T @ P @ B @ k[t]
             P, p = 0.5 * (P_new + P_new.T), p_new
-        return L, l, Hinv
+        return K, k, Hinv
 
     def open_loop_optimum(self, x0, R=None, r=None):
         """Minimise the total cost over the stacked actions U = (u_0..u_{T-1}) as one dense
@@ -153,10 +154,10 @@ def test_backward_tiny_eta_is_lqr(T, n, m):
     prev = random_controller(rng, T, n, m)
     eta = 1e-9
     new = ref.backward(lqr.model(), prev, eta)
-    L, l, Hinv = lqr.riccati()
+    K, k, Hinv = lqr.riccati()
     # the old controller enters with weight eta relative to the cost
-    np.testing.assert_allclose(new.K, L, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(new.k, l, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(new.K, K, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(new.k, k, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(new.cov / eta, Hinv, rtol=1e-6, atol=1e-7)
     for x0 in rng.standard_normal((3, n)):
         np.testing.assert_allclose(lqr.mean_rollout(new, x0), lqr.open_loop_optimum(x0), rtol=1e-6, atol=1e-6)
@@ -178,10 +179,10 @@ def test_backward_any_eta_is_lqr_with_prior_on_u(eta):
     scaled.Qf, scaled.qf = lqr.Qf / eta, lqr.qf / eta
     R_eff = lqr.R / eta + P
     r_eff = lqr.r / eta - np.einsum("tij,tj->ti", P, prev.k)
-    L, l, Hinv = scaled.riccati(R=R_eff, r=r_eff)
+    K, k, Hinv = scaled.riccati(R=R_eff, r=r_eff)
     new = ref.backward(lqr.model(), prev, eta)
-    np.testing.assert_allclose(new.K, L, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(new.k, l, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(new.K, K, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(new.k, k, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(new.cov, Hinv, rtol=1e-9, atol=1e-12)
     x0 = rng.standard_normal(n)
     np.testing.assert_allclose(
@@ -485,7 +486,7 @@ def test_quad_fit_gcv_regularises_underdetermined_fit():
     N, d = 40, 14
     X = rng.standard_normal((1, N, d))
     c = np.sum(X**2, axis=2) + 0.1 * rng.standard_normal((1, N))
-    H, g, xbar, r2, rmse = ref.quad_fit(X, c, "gcv")
+    H, g, _, r2, rmse = ref.quad_fit(X, c, "gcv")
     assert np.all(np.isfinite(H)) and np.all(np.isfinite(g))
     assert 0.0 <= r2[0] <= 1.0 and rmse[0] > 0.0
 
@@ -639,7 +640,7 @@ def test_solve_eta_kl_decreases_with_eta():
     X, U, costs, prev = sampled_problem(rng)
     model = ref.fit(X, U, costs)
     kls = [ref.kl_divergence(ref.backward(model, prev, eta), prev, model) for eta in np.logspace(-2, 6, 9)]
-    assert all(a >= b for a, b in zip(kls, kls[1:]))
+    assert all(a >= b for a, b in itertools.pairwise(kls))
 
 
 def _fails(model, prev, eta):
@@ -668,12 +669,12 @@ def test_solve_eta_stops_at_pd_boundary():
     model = concave_model(rng, T, n, m, curvature=5.0)
     prev = random_controller(rng, T, n, m)
     assert _fails(model, prev, 1.0)
-    new, eta, kl = ref.solve_eta(model, prev, 1e8)
+    _, eta, kl = ref.solve_eta(model, prev, 1e8)
     assert kl <= 1.1e8
     assert not _fails(model, prev, eta)
     assert _fails(model, prev, eta / 1.02)
     # a small epsilon is still met exactly, above the boundary
-    new, eta2, kl2 = ref.solve_eta(model, prev, 0.05)
+    _, eta2, kl2 = ref.solve_eta(model, prev, 0.05)
     assert eta2 > eta and abs(kl2 - 0.05) <= 0.005
 
 

@@ -171,7 +171,7 @@ def test_state_cost_fit_recovers_an_exact_quadratic_layout(N):
 def spec_quad_fit(x, c, lam):
     """core_spec.md's quad_fit with a fixed ridge, written out in NumPy: whiten, quadratic
     features, centred ridge regression, back to x coordinates. Returns (H, g, xbar)."""
-    N, d = x.shape
+    N, _ = x.shape
     xbar = x.mean(axis=0)
     xc = x - xbar
     w, V = np.linalg.eigh(xc.T @ xc / N)

@@ -150,7 +150,7 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(t
         with pytest.raises(ArmConnectionError):
             attempt(server)
         logged = [r for r in RunLog(path).records if r["kind"] == "rollout"]
-        assert 0 < len(logged)
+        assert len(logged) > 0
         moves_before = len(server.moves)
         with pytest.raises(ilqg_rs.arm.ArmStartMismatch):
             attempt(server)  # without return_to_start the client refuses: the arm is not at x0

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
-from concurrent.futures.process import BrokenProcessPool
 import json
 import math
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 import pandas as pd
@@ -37,7 +37,7 @@ def comparable(frame: pd.DataFrame) -> list[dict]:
 
 def assert_same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
     assert list(a.columns) == list(b.columns)
-    for left, right in zip(comparable(a), comparable(b)):
+    for left, right in zip(comparable(a), comparable(b), strict=True):
         assert left.keys() == right.keys()
         for key in left:
             x, y = left[key], right[key]

@@ -17,7 +17,8 @@ import argparse
 import copy
 import sys
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 _COLUMNS = (
     ("iteration", "it", "{:>3d}"),
@@ -34,7 +35,7 @@ _COLUMNS = (
 
 def _header() -> str:
     widths = [len(fmt.format(0 if key != "accepted" else True)) for key, _, fmt in _COLUMNS]
-    return "  ".join(title.rjust(max(w, len(title))) for (_, title, _), w in zip(_COLUMNS, widths))
+    return "  ".join(title.rjust(max(w, len(title))) for (_, title, _), w in zip(_COLUMNS, widths, strict=True))
 
 
 def _line(row: dict[str, Any]) -> str:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 
 def learning_curve(history: Any, ax=None, label: str | None = None, tolerance: bool = True):
@@ -41,7 +42,7 @@ def learning_curves(histories: Iterable[Any], labels: Iterable[str] | None = Non
         _, ax = plt.subplots(figsize=(6, 4))
     histories = list(histories)
     names: list[str | None] = list(labels) if labels is not None else [None] * len(histories)
-    for i, (history, label) in enumerate(zip(histories, names)):
+    for i, (history, label) in enumerate(zip(histories, names, strict=False)):
         learning_curve(history, ax=ax, label=label, tolerance=(i == 0))
     return ax
 
@@ -93,7 +94,7 @@ def success_heatmap(
         axes = list(axes[0])
     axes = list(axes)
     image = None
-    for ax, block in zip(axes, block_values):
+    for ax, block in zip(axes, block_values, strict=False):
         part = summary.xs(block, level=blocks)
         rate = part["success_rate"].unstack(columns)
         ok = part["n_converged"].unstack(columns)
@@ -229,7 +230,7 @@ def parameter_figure(
     parameters = [p for p in parameters if p in frame]
     n_rows = max(1, math.ceil(len(parameters) / 2))
     fig, axes = plt.subplots(n_rows, 2, figsize=(11, 3.8 * n_rows), squeeze=False, constrained_layout=True)
-    for ax, parameter in zip(axes.flat, parameters):
+    for ax, parameter in zip(axes.flat, parameters, strict=False):  # spare axes are hidden below
         parameter_curves(frame, parameter, situation=situation, baseline=baseline, ax=ax)
     for ax in list(axes.flat)[len(parameters) :]:
         ax.set_visible(False)

@@ -45,21 +45,21 @@ non positive definite ``Q_uu`` in the backward pass raises :class:`NotPositiveDe
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple, Optional, Union
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = [
-    "ETA_MIN",
     "ETA_MAX",
+    "ETA_MIN",
     "NotPositiveDefinite",
     "RefLinearGaussian",
     "RefLocalModel",
     "RefUpdate",
-    "fit",
-    "quad_fit",
     "backward",
+    "fit",
     "kl_divergence",
+    "quad_fit",
     "solve_eta",
     "update",
 ]
@@ -77,7 +77,7 @@ class NotPositiveDefinite(ValueError):
     ``step`` is the time step at which the backward pass failed (``None`` when unknown).
     """
 
-    def __init__(self, message: str, step: Optional[int] = None):
+    def __init__(self, message: str, step: int | None = None):
         super().__init__(message)
         self.step = step
 
@@ -173,7 +173,7 @@ class RefLinearGaussian:
         object.__setattr__(self, "cov", cov)
 
     @classmethod
-    def _trusted(cls, K, k, cov) -> "RefLinearGaussian":
+    def _trusted(cls, K, k, cov) -> RefLinearGaussian:
         """Build without validation (internal: arrays produced by this module)."""
         obj = object.__new__(cls)
         object.__setattr__(obj, "K", K)
@@ -232,8 +232,8 @@ class RefLocalModel:
     final_x: np.ndarray
     x0_mean: np.ndarray
     x0_cov: np.ndarray
-    cost_r2: Optional[np.ndarray] = None
-    cost_rmse: Optional[np.ndarray] = None
+    cost_r2: np.ndarray | None = None
+    cost_rmse: np.ndarray | None = None
 
     def __post_init__(self):
         F = _array("F", self.F, (None, None, None), "(T, n, n+m)")
@@ -264,7 +264,7 @@ class RefLocalModel:
             object.__setattr__(self, name, v)
 
     @classmethod
-    def _trusted(cls, **kw) -> "RefLocalModel":
+    def _trusted(cls, **kw) -> RefLocalModel:
         """Build without validation (internal: arrays produced by :func:`fit`)."""
         obj = object.__new__(cls)
         for field in dataclasses.fields(cls):
@@ -310,7 +310,7 @@ def _quad_features(W: np.ndarray) -> np.ndarray:
     return np.concatenate([W, W[..., iu] * W[..., ju] * scale], axis=-1)
 
 
-def quad_fit(X, c, lam: Union[float, str]):
+def quad_fit(X, c, lam: float | str):
     """Quadratic regression ``c ~ const + g'(x - xbar) + 1/2 (x - xbar)' H (x - xbar)``.
 
     Batched: ``X (B, N, dim)``, ``c (B, N)``; ``lam`` a ridge (>= 0) on the coefficients of

@@ -158,7 +158,7 @@ def expand(
     for situation in situations:
         for point in itertools.product(*(grid[name] for name in names)):
             for seed in seeds:
-                specs.append({"situation": situation, "seed": seed, **fixed, **dict(zip(names, point))})
+                specs.append({"situation": situation, "seed": seed, **fixed, **dict(zip(names, point, strict=True))})
     return specs
 
 
@@ -199,7 +199,7 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
     from ilqg_rs.envs import IiwaPositioning
 
     spec = dict(spec)
-    row: dict[str, Any] = {**plain(spec), **{column: None for column in RESULT_COLUMNS}}
+    row: dict[str, Any] = {**plain(spec), **dict.fromkeys(RESULT_COLUMNS)}
     row["converged"] = False
     start = time.perf_counter()
     try:
@@ -349,7 +349,7 @@ def run(
             key = row.get("key")
             if key in wanted and not (retry_errors and row.get("error")):
                 done[key] = row
-    todo = [(key, spec) for key, spec in zip(keys, specs) if key not in done]
+    todo = [(key, spec) for key, spec in zip(keys, specs, strict=True) if key not in done]
 
     results: dict[str, dict[str, Any]] = dict(done)
     own = executor is None
@@ -379,7 +379,7 @@ def run(
                     )
                 row = {
                     **plain(spec),
-                    **{column: None for column in RESULT_COLUMNS},
+                    **dict.fromkeys(RESULT_COLUMNS),
                     "converged": False,
                     "error": message,
                 }

@@ -26,10 +26,12 @@ closes the socket and raises a typed :class:`ArmError`; no call blocks longer th
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import socket
 import time
-from typing import Any, Optional, Sequence, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,7 +114,7 @@ class KstArm:
         *,
         target,
         x0=None,
-        tcp_offset: Union[float, Sequence[float]] = 0.0,
+        tcp_offset: float | Sequence[float] = 0.0,
         tool_points=None,
         target_points=None,
         relative_velocity: float = 0.1,
@@ -180,7 +182,7 @@ class KstArm:
         #: (P, 3) mm, the tool points in the flange frame.
         self.tool_offsets = self.model.tool_offsets.copy()
         self.tcp_offset = self.model.tcp_offset.copy()
-        self.x0: Optional[np.ndarray] = None if given_x0 is None else self.model.x0.copy()
+        self.x0: np.ndarray | None = None if given_x0 is None else self.model.x0.copy()
 
         if envelope is None:
             import ilqg_rs
@@ -194,19 +196,19 @@ class KstArm:
             raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
         self.envelope = envelope
 
-        self._sock: Optional[socket.socket] = None
-        self._reader: Optional[LineReader] = None
-        self._failed: Optional[BaseException] = None  # the error that closed the link
+        self._sock: socket.socket | None = None
+        self._reader: LineReader | None = None
+        self._failed: BaseException | None = None  # the error that closed the link
         self._reconnects_left = reconnect
-        self._x: Optional[np.ndarray] = None  # last measured joints, degrees
-        self._pose: Optional[tuple[np.ndarray, np.ndarray]] = None  # last reported (pos mm, rot)
-        self._last_target: Optional[np.ndarray] = None  # last joint target sent, degrees (wire value)
+        self._x: np.ndarray | None = None  # last measured joints, degrees
+        self._pose: tuple[np.ndarray, np.ndarray] | None = None  # last reported (pos mm, rot)
+        self._last_target: np.ndarray | None = None  # last joint target sent, degrees (wire value)
         self._cache: collections.OrderedDict[bytes, np.ndarray] = collections.OrderedDict()
         self._cache_size = int(cache_size)
         #: Measured joints of the last ``reset()`` (degrees).
-        self.measured_start: Optional[np.ndarray] = None
+        self.measured_start: np.ndarray | None = None
         #: The last joint command sent, degrees (after the envelope and wire rounding).
-        self.last_command: Optional[np.ndarray] = None
+        self.last_command: np.ndarray | None = None
         #: Moves commanded so far (``reset`` moves included).
         self.moves = 0
         #: Successful reconnections.
@@ -235,7 +237,7 @@ class KstArm:
         if self._sock is not None:
             raise ArmError("connect: already connected")
         deadline = time.monotonic() + self.connect_timeout
-        last_error: Optional[OSError] = None
+        last_error: OSError | None = None
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -295,13 +297,11 @@ class KstArm:
         except OSError:
             pass
         finally:
-            try:
+            with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
             sock.close()
 
-    def __enter__(self) -> "KstArm":
+    def __enter__(self) -> KstArm:
         if self._sock is None and self._failed is None and self._x is None:
             self.connect()
         return self
@@ -312,10 +312,8 @@ class KstArm:
     def __del__(self):
         sock = getattr(self, "_sock", None)
         if sock is not None:
-            try:
+            with contextlib.suppress(OSError):
                 sock.close()
-            except OSError:
-                pass
 
     def __repr__(self) -> str:
         state = "connected" if self.connected else "closed"
@@ -343,7 +341,7 @@ class KstArm:
         try:
             sock.settimeout(self.reply_timeout)
             sock.sendall(line.encode("ascii") + b"\n")
-        except socket.timeout:
+        except TimeoutError:
             raise self._fail(ArmTimeout(f"sending {line!r} timed out")) from None
         except OSError as exc:
             raise self._fail(ArmConnectionError(f"connection lost sending {line!r}: {exc}")) from exc
@@ -355,7 +353,7 @@ class KstArm:
         except ArmError as exc:
             raise self._fail(type(exc)(f"{context}: {exc}")) from exc
 
-    def _command_ack(self, line: str, timeout: Optional[float] = None) -> None:
+    def _command_ack(self, line: str, timeout: float | None = None) -> None:
         self._send(line)
         self._expect_ack(line, self.reply_timeout if timeout is None else timeout)
 
@@ -578,7 +576,7 @@ class KstArm:
         self.moves += 1
         return self.measure()
 
-    def _remember(self, joints: np.ndarray, pose: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _remember(self, joints: np.ndarray, pose: tuple[np.ndarray, np.ndarray] | None) -> None:
         if pose is None:
             return
         pos, rot = pose

@@ -29,12 +29,13 @@ executed, so tests can check the envelope at the server.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import socket
 import threading
 import time
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -48,13 +49,13 @@ __all__ = ["FakeKstServer", "Faults"]
 class Faults:
     """Fault injection settings of a :class:`FakeKstServer` (see the module docstring)."""
 
-    split: Optional[int] = None
+    split: int | None = None
     split_pause: float = 0.002
     coalesce: bool = False
     delay: float = 0.0
     move_time: float = 0.0
-    drop_after: Optional[int] = None
-    silent_after: Optional[int] = None
+    drop_after: int | None = None
+    silent_after: int | None = None
     hang_moves: bool = False
 
 
@@ -90,20 +91,20 @@ class FakeKstServer:
         self.moves: list[tuple[np.ndarray, np.ndarray]] = []
         self.errors: list[str] = []
         self.connections = 0
-        self.relative_velocity: Optional[float] = None
+        self.relative_velocity: float | None = None
         self.light = False
         self.joints = np.asarray(env.reset(), dtype=np.float64).copy()  # degrees
-        self._target: Optional[np.ndarray] = None  # radians, as received
+        self._target: np.ndarray | None = None  # radians, as received
         self._lock = threading.Lock()
-        self._listener: Optional[socket.socket] = None
-        self._conn: Optional[socket.socket] = None
-        self._thread: Optional[threading.Thread] = None
+        self._listener: socket.socket | None = None
+        self._conn: socket.socket | None = None
+        self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
-        self.port: Optional[int] = None
+        self.port: int | None = None
 
     # ---------------------------------------------------------------- life cycle
 
-    def start(self) -> "FakeKstServer":
+    def start(self) -> FakeKstServer:
         """Binds, listens and serves in a daemon thread; returns self."""
         if self._thread is not None:
             raise RuntimeError("FakeKstServer: already started")
@@ -134,7 +135,7 @@ class FakeKstServer:
             self._listener.close()
             self._listener = None
 
-    def __enter__(self) -> "FakeKstServer":
+    def __enter__(self) -> FakeKstServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -155,10 +156,8 @@ class FakeKstServer:
     def _close_conn(self) -> None:
         conn, self._conn = self._conn, None
         if conn is not None:
-            try:
+            with contextlib.suppress(OSError):
                 conn.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
             conn.close()
 
     def _serve(self) -> None:
@@ -167,7 +166,7 @@ class FakeKstServer:
         while not self._stopping.is_set():
             try:
                 conn, _ = listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -258,7 +257,7 @@ class FakeKstServer:
             if self.eef_frame == "tcp":
                 pos = pos + rot @ self.env.tcp_offset
             self._reply(conn, kst.format_fields([*pos, *kst.matrix_to_abc(rot)]) + "\n")
-        elif line.startswith(kst.CMD_BLUE_ON) or line.startswith(kst.CMD_BLUE_OFF):
+        elif line.startswith((kst.CMD_BLUE_ON, kst.CMD_BLUE_OFF)):
             self.light = line.startswith(kst.CMD_BLUE_ON)
             self._reply(conn, done)
         else:

@@ -65,19 +65,19 @@ from __future__ import annotations
 import math
 import socket
 import time
-from typing import Iterable, Sequence
+from collections.abc import Iterable
 
 import numpy as np
 
 __all__ = [
     "ACK",
+    "DEFAULT_DECIMALS",
+    "DEFAULT_PORT",
     "ArmConnectionError",
     "ArmError",
     "ArmProtocolError",
     "ArmStartMismatch",
     "ArmTimeout",
-    "DEFAULT_DECIMALS",
-    "DEFAULT_PORT",
     "LineReader",
     "abc_to_matrix",
     "encode_joint_target",
@@ -164,7 +164,7 @@ def parse_fields(line: str, count: int, what: str = "reply") -> np.ndarray:
     Raises:
         ArmProtocolError: not ``count`` finite numbers.
     """
-    fields = [f for f in line.strip().split("_")]
+    fields = line.strip().split("_")
     if fields and fields[-1] == "":
         fields.pop()
     try:
@@ -243,7 +243,7 @@ class LineReader:
             self._sock.settimeout(remaining)
             try:
                 data = self._sock.recv(self.chunk)
-            except socket.timeout:
+            except TimeoutError:
                 raise ArmTimeout(f"no complete reply within {timeout:g} s (received {bytes(self._buffer)!r})") from None
             except OSError as exc:
                 raise ArmConnectionError(f"connection lost while reading: {exc}") from exc

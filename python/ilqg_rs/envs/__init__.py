@@ -5,4 +5,4 @@ Joint angles in degrees, positions and distances in millimetres (see :mod:`.iiwa
 
 from .iiwa import DEFAULT_MODEL_PATH, IIWA_MAX_JOINT_SPEED, R_TCP_OFFSET, IiwaPositioning, Rollouts
 
-__all__ = ["DEFAULT_MODEL_PATH", "IIWA_MAX_JOINT_SPEED", "IiwaPositioning", "R_TCP_OFFSET", "Rollouts"]
+__all__ = ["DEFAULT_MODEL_PATH", "IIWA_MAX_JOINT_SPEED", "R_TCP_OFFSET", "IiwaPositioning", "Rollouts"]

@@ -21,8 +21,9 @@ from __future__ import annotations
 import dataclasses
 import numbers
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional, Sequence, Union
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -31,8 +32,8 @@ from mujoco import rollout as mj_rollout
 __all__ = [
     "DEFAULT_MODEL_PATH",
     "IIWA_MAX_JOINT_SPEED",
-    "IiwaPositioning",
     "R_TCP_OFFSET",
+    "IiwaPositioning",
     "Rollouts",
 ]
 
@@ -100,7 +101,7 @@ def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
         raise ValueError(f"{name}: expected a float array of shape {expected}") from exc
     ndim_ok = arr.ndim >= len(fixed) if leading else arr.ndim == len(fixed)
     tail = arr.shape[arr.ndim - len(fixed) :] if ndim_ok else ()
-    if not ndim_ok or any(s is not None and s != d for s, d in zip(fixed, tail)):
+    if not ndim_ok or any(s is not None and s != d for s, d in zip(fixed, tail, strict=True)):
         raise ValueError(f"{name}: expected shape {expected}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: contains NaN or Inf")
@@ -171,8 +172,8 @@ class _Chain:
         Returns ``(position (..., 3) metres, rotation (..., 3, 3))``.
         """
         batch = q.shape[:-1]
-        rot = np.broadcast_to(np.eye(3), batch + (3, 3))
-        pos = np.zeros(batch + (3,))
+        rot = np.broadcast_to(np.eye(3), (*batch, 3, 3))
+        pos = np.zeros((*batch, 3))
         for op in self._ops:
             if op[0] == "fixed":
                 _, offset, fixed_rot = op
@@ -224,15 +225,15 @@ class IiwaPositioning:
         target,
         x0=None,
         mode: str = "kinematic",
-        tcp_offset: Union[float, Sequence[float]] = 0.0,
+        tcp_offset: float | Sequence[float] = 0.0,
         tool_points=None,
         target_points=None,
-        model_path: Optional[Union[str, os.PathLike]] = None,
-        joint_names: Optional[Sequence[str]] = None,
-        site: Optional[str] = None,
+        model_path: str | os.PathLike | None = None,
+        joint_names: Sequence[str] | None = None,
+        site: str | None = None,
         settle_time: float = 1.5,
         max_joint_speed=None,
-        n_threads: Optional[int] = None,
+        n_threads: int | None = None,
     ):
         if mode not in _MODES:
             raise ValueError(f"mode: expected one of {_MODES}, got {mode!r}")
@@ -311,7 +312,7 @@ class IiwaPositioning:
         self.reset()
 
     @classmethod
-    def situation(cls, name: str, **options) -> "IiwaPositioning":
+    def situation(cls, name: str, **options) -> IiwaPositioning:
         """One of the paper's situations; ``options`` go to the constructor and override.
 
         * ``"S"`` (simulation): ``x0 = 0``, target (500, 500, 500) mm, bare flange.
@@ -431,7 +432,7 @@ class IiwaPositioning:
             self._pool.close()
             self._pool = None
 
-    def __enter__(self) -> "IiwaPositioning":
+    def __enter__(self) -> IiwaPositioning:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -456,7 +457,7 @@ class IiwaPositioning:
         """Map joints to their position servos and start the rollout thread pool."""
         model = self.model
         actuators = []
-        for j, name in zip(self._joint_ids, self.joint_names):
+        for j, name in zip(self._joint_ids, self.joint_names, strict=True):
             found = [
                 a
                 for a in range(model.nu)
@@ -484,7 +485,7 @@ class IiwaPositioning:
         self._state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         # mj_getState lays the state out in the order of the mjtState bits: time, qpos, ...
         self._qpos_offset = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
-        self._settle_steps = max(1, int(round(self.settle_time / model.opt.timestep)))
+        self._settle_steps = max(1, round(self.settle_time / model.opt.timestep))
         threads = self.n_threads if self.n_threads > 1 else 0  # 0: run on the calling thread
         self._pool = mj_rollout.Rollout(nthread=threads)
         self._datas = [mujoco.MjData(model) for _ in range(max(1, threads))]
@@ -527,7 +528,7 @@ class IiwaPositioning:
             steps = np.arange(1, total_steps[rows].max() + 1)
             fraction = np.minimum(1.0, steps / np.maximum(ramp_steps[rows], 1)[:, None])
             targets = start[rows, None, :] + fraction[..., None] * delta[rows, None, :]
-            ctrl = np.tile(self._ctrl0, targets.shape[:2] + (1,))
+            ctrl = np.tile(self._ctrl0, (*targets.shape[:2], 1))
             ctrl[..., self._actuator_ids] = np.radians(targets)
             out, _ = self._pool.rollout(
                 self.model, self._datas, sim[rows], ctrl, initial_warmstart=np.zeros((len(ctrl), self.model.nv))
