@@ -46,6 +46,31 @@ def _line(row: dict[str, Any]) -> str:
     return "  ".join(cells)
 
 
+def _learn_printing_rows(env: Any, learner: Any, args: argparse.Namespace, **options: Any) -> Any:
+    """``ilqg_rs.learn`` to ``args.tolerance`` in ``args.max_iterations``, printing the header
+    and then one line per iteration."""
+    import ilqg_rs
+
+    print(_header())
+    return ilqg_rs.learn(
+        env,
+        learner,
+        tolerance=args.tolerance,
+        max_iterations=args.max_iterations,
+        progress=False,
+        callback=lambda row: print(_line(row), flush=True),
+        **options,
+    )
+
+
+def _outcome(history: Any, tolerance: float) -> str:
+    reached = "reached" if history.converged else "did not reach"
+    return (
+        f"{reached} {tolerance} mm: final distance {history.final_distance:.4g} mm after "
+        f"{history.iterations} iterations and {history.rollouts} rollouts"
+    )
+
+
 def _demo(args: argparse.Namespace) -> int:
     import matplotlib
 
@@ -70,22 +95,10 @@ def _demo(args: argparse.Namespace) -> int:
         f"cov_ini = {learner.cov_ini}, epsilon = {learner.epsilon_ini:g}, step rule "
         f"'{learner.step_rule}', seed {learner.seed}"
     )
-    print(_header())
     start = time.perf_counter()
-    history = ilqg_rs.learn(
-        env,
-        learner,
-        tolerance=args.tolerance,
-        max_iterations=args.max_iterations,
-        progress=False,
-        callback=lambda row: print(_line(row), flush=True),
-    )
+    history = _learn_printing_rows(env, learner, args)
     elapsed = time.perf_counter() - start
-    outcome = "reached" if history.converged else "did not reach"
-    print(
-        f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
-        f"{history.iterations} iterations and {history.rollouts} rollouts ({elapsed:.1f} s)"
-    )
+    print(f"{_outcome(history, args.tolerance)} ({elapsed:.1f} s)")
     ax = history.plot(label=f"situation {args.situation}, {args.cost_model} model")
     ax.set_title(f"iiwa positioning, {args.mode} mode: {history.rollouts} rollouts")
     ax.figure.tight_layout()
@@ -182,27 +195,14 @@ def _arm(args: argparse.Namespace) -> int:
             if answer != "yes":
                 print("not started: nothing was moved")
                 return 1
-        print(_header())
-        history = ilqg_rs.learn(
-            arm,
-            learner,
-            tolerance=args.tolerance,
-            max_iterations=args.max_iterations,
-            progress=False,
-            log=args.log,
-            callback=lambda row: print(_line(row), flush=True),
-        )
+        history = _learn_printing_rows(arm, learner, args, log=args.log)
     except ArmError as error:
         print(f"stopped: {error}", file=sys.stderr)
         print(f"every completed rollout is in {args.log}: rerun the same command to resume", file=sys.stderr)
         return 3
     finally:
         arm.close()
-    outcome = "reached" if history.converged else "did not reach"
-    print(
-        f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
-        f"{history.iterations} iterations and {history.rollouts} rollouts; log {args.log}"
-    )
+    print(f"{_outcome(history, args.tolerance)}; log {args.log}")
     return 0 if history.converged else 1
 
 
