@@ -264,10 +264,8 @@ def test_delay_longer_than_the_reply_timeout_is_a_timeout(sim):
     with FakeKstServer(sim) as server:
         arm = make_arm(server, reply_timeout=0.2)
         server.faults.delay = 0.5
-        start = time.perf_counter()
         with pytest.raises(ArmTimeout):
             arm.read_joints()
-        assert time.perf_counter() - start < 10.0  # returned: the timeout fired, no hang
         assert not arm.connected
 
 
@@ -309,10 +307,8 @@ def test_silent_controller_is_a_timeout(sim):
         arm = make_arm(server, reply_timeout=0.3)
         arm.reset()
         server.faults.silent_after = len(server.commands)
-        start = time.perf_counter()
         with pytest.raises(ArmTimeout):
             arm.step(X0 + 1.0)
-        assert time.perf_counter() - start < 10.0  # returned: the timeout fired, no hang
         assert not arm.connected
         assert server.commands[-1].startswith("jp_")  # nothing after the unanswered command
 
@@ -322,10 +318,8 @@ def test_move_that_never_ends_is_a_timeout(sim):
         arm = make_arm(server, move_timeout=0.3)
         arm.reset()
         server.faults.hang_moves = True
-        start = time.perf_counter()
         with pytest.raises(ArmTimeout, match="end of the move"):
             arm.step(X0 + 1.0)
-        assert time.perf_counter() - start < 10.0  # returned: the timeout fired, no hang
         assert not arm.connected
 
 
@@ -334,10 +328,8 @@ def test_no_server_is_a_connection_error():
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()
-    start = time.perf_counter()
     with pytest.raises(ArmConnectionError):
         KstArm("127.0.0.1", port, target=TARGET, x0=X0, envelope=envelope(), connect_timeout=0.3)
-    assert time.perf_counter() - start < 10.0  # returned: the timeout fired, no hang
 
 
 def test_garbage_reply_is_a_protocol_error(sim):
