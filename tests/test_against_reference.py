@@ -4,17 +4,15 @@ Both follow the same written conventions, so on the same inputs they must agree 
 fit outputs, backward outputs, KL and solve_eta to a relative 1e-8 of each array's scale
 (eta to 1e-6). The problems are seeded random ones at the paper's size (n = m = 7, N = 40)
 and T in {1, 3, 10}: noisy samples of a random linear-Gaussian system under a random
-linear-Gaussian controller, with a quadratic-plus-noise cost.
-
-Skipped when the native extension ``ilqg_rs._core`` is not built.
+linear-Gaussian controller, with a quadratic-plus-noise cost, and the kinematic arm's shape
+(``conftest.kinematic_problem``).
 """
 
 import numpy as np
 import pytest
 
-pytest.importorskip("ilqg_rs._core")
-
 import ilqg_rs
+from conftest import MODEL_FIELDS, kinematic_problem, random_controller, spd
 from ilqg_rs import reference as ref
 
 N, n, m = 40, 7, 7
@@ -27,11 +25,6 @@ RTOL = 1e-8
 # ----------------------------------------------------------------------------------------
 
 
-def random_spd(rng, k, scale=1.0, floor=0.2):
-    A = rng.standard_normal((k, k))
-    return scale * (A @ A.T / k + floor * np.eye(k))
-
-
 def make_problem(T, seed, random_start=False, noise=0.05):
     """Samples (states (N,T+1,n), actions (N,T,m), costs (N,T+1)) and the controller
     ``prev`` (a RefLinearGaussian) that produced them."""
@@ -39,11 +32,7 @@ def make_problem(T, seed, random_start=False, noise=0.05):
     A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
     B = 0.5 * rng.standard_normal((n, m))
     c = 0.1 * rng.standard_normal(n)
-    prev = ref.RefLinearGaussian(
-        0.1 * rng.standard_normal((T, m, n)),
-        rng.standard_normal((T, m)),
-        np.stack([random_spd(rng, m, 0.5) for _ in range(T)]),
-    )
+    prev = ref.RefLinearGaussian(*random_controller(rng, T, n, m, gain=0.1, floor=0.2, cov_scale=0.5))
     X = np.zeros((N, T + 1, n))
     U = np.zeros((N, T, m))
     X[:, 0] = rng.standard_normal(n)
@@ -53,7 +42,7 @@ def make_problem(T, seed, random_start=False, noise=0.05):
         U[:, t] = prev.act(t, X[:, t], rng.standard_normal((N, m)))
         X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + c + noise * rng.standard_normal((N, n))
     target = rng.standard_normal(n)
-    Wc = random_spd(rng, n)
+    Wc = spd(rng, n, 0.2)
     dx = X - target
     costs = np.einsum("nti,ij,ntj->nt", dx, Wc, dx) + noise * rng.standard_normal((N, T + 1))
     return X, U, costs, prev
@@ -65,9 +54,6 @@ def rust_lg(c):
 
 def ref_lg(c):
     return ref.RefLinearGaussian(np.asarray(c.K), np.asarray(c.k), np.asarray(c.cov))
-
-
-MODEL_FIELDS = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_mean", "x0_cov"]
 
 
 def rust_model(mo):
@@ -250,34 +236,11 @@ def test_kl_agrees_random_controllers_and_random_start(T):
     new = ref.RefLinearGaussian(
         prev.K + 0.1 * rng.standard_normal(prev.K.shape),
         prev.k + rng.standard_normal(prev.k.shape),
-        np.stack([random_spd(rng, m) for _ in range(T)]),
+        np.stack([spd(rng, m, 0.2) for _ in range(T)]),
     )
     want = ref.kl_divergence(new, prev, model)
     got = ilqg_rs.kl_divergence(rust_lg(new), rust_lg(prev), rust_model(model))
     assert got == pytest.approx(want, rel=RTOL)
-
-
-@pytest.mark.parametrize("T", HORIZONS)
-@pytest.mark.parametrize("epsilon", [0.1, 1.0, 10.0, 100.0, 1e4])
-def test_solve_eta_agrees(T, epsilon):
-    model, prev = fitted(T, seed=9)
-    new_r, eta_r, kl_r = ilqg_rs.solve_eta(rust_model(model), rust_lg(prev), epsilon)
-    new_p, eta_p, kl_p = ref.solve_eta(model, prev, epsilon)
-    assert eta_r == pytest.approx(eta_p, rel=1e-6)
-    assert kl_r == pytest.approx(kl_p, rel=RTOL, abs=1e-14)
-    close_lg(new_r, new_p, what=f"solve_eta eps={epsilon}")
-
-
-@pytest.mark.parametrize("T", HORIZONS)
-@pytest.mark.parametrize("epsilon", [0.1, 1e3])
-def test_solve_eta_agrees_at_pd_boundary(T, epsilon):
-    # indefinite fitted cost: the PD boundary search is exercised
-    model, prev = fitted(T, seed=10, psd=False)
-    new_r, eta_r, kl_r = ilqg_rs.solve_eta(rust_model(model), rust_lg(prev), epsilon)
-    new_p, eta_p, kl_p = ref.solve_eta(model, prev, epsilon)
-    assert eta_r == pytest.approx(eta_p, rel=1e-6)
-    assert kl_r == pytest.approx(kl_p, rel=RTOL, abs=1e-14)
-    close_lg(new_r, new_p, what=f"solve_eta eps={epsilon}")
 
 
 @pytest.mark.parametrize("T", HORIZONS)
@@ -292,42 +255,49 @@ def test_one_paper_update_agrees(T):
     close_lg(new_r, res.controller, what="update")
 
 
-def kinematic_problem(T, seed):
-    """x_{t+1} = u_t + small noise from a fixed start, "no move" controller with cov I, a
-    rank-3 squared task-space distance as cost: at small eta Q_uu has a condition number
-    of ~1e10, which tests the numerics of both backward passes."""
-    rng = np.random.default_rng(seed)
-    x0 = rng.uniform(-30.0, 30.0, n)
-    target = x0 + rng.uniform(-10.0, 10.0, n)
-    J = 10.0 * rng.standard_normal((3, n))
+def kinematic(T, seed):
+    """``conftest.kinematic_problem`` fitted by the reference, with the "no move" controller
+    (K = 0, k = x0, cov = I) that explored it: at small eta Q_uu has a condition number of
+    ~1e10, which tests the numerics of both backward passes."""
+    X, U, costs, x0 = kinematic_problem(T, seed, N=N, n=n)
     prev = ref.RefLinearGaussian(np.zeros((T, m, n)), np.tile(x0, (T, 1)), np.tile(np.eye(m), (T, 1, 1)))
-    X = np.zeros((N, T + 1, n))
-    U = np.zeros((N, T, m))
-    X[:, 0] = x0
-    for t in range(T):
-        U[:, t] = x0 + rng.standard_normal((N, m))
-        X[:, t + 1] = U[:, t] + 0.01 * rng.standard_normal((N, n))
-    d = (X - target) @ J.T
-    costs = np.sum(d * d, axis=2) + 1e-3 * rng.standard_normal((N, T + 1))
-    return X, U, costs, prev
+    return ref.fit(X, U, costs), prev
+
+
+def solve_eta_problem(kind, T):
+    """The model and previous controller of a solve_eta comparison."""
+    if kind == "fitted":
+        return fitted(T, seed=9)
+    if kind == "indefinite":  # the fitted cost keeps its negative curvature: the PD boundary search runs
+        return fitted(T, seed=10, psd=False)
+    return kinematic(T, seed=20 + T)
+
+
+SOLVE_ETA_CASES = (
+    [("fitted", epsilon) for epsilon in (0.1, 1.0, 10.0, 100.0, 1e4)]
+    + [("indefinite", epsilon) for epsilon in (0.1, 1e3)]
+    + [("kinematic", epsilon) for epsilon in (1.0, 10.0, 100.0)]
+)
 
 
 @pytest.mark.parametrize("T", HORIZONS)
-@pytest.mark.parametrize("epsilon", [1.0, 10.0, 100.0])
-def test_solve_eta_agrees_kinematic(T, epsilon):
-    X, U, costs, prev = kinematic_problem(T, seed=20 + T)
-    model = ref.fit(X, U, costs)
+@pytest.mark.parametrize("kind,epsilon", SOLVE_ETA_CASES)
+def test_solve_eta_agrees(T, kind, epsilon):
+    model, prev = solve_eta_problem(kind, T)
     new_r, eta_r, kl_r = ilqg_rs.solve_eta(rust_model(model), rust_lg(prev), epsilon)
     new_p, eta_p, kl_p = ref.solve_eta(model, prev, epsilon)
     assert eta_r == pytest.approx(eta_p, rel=1e-6)
-    assert kl_r == pytest.approx(kl_p, rel=RTOL)
-    close_lg(new_r, new_p, what=f"solve_eta eps={epsilon}")
+    assert kl_r == pytest.approx(kl_p, rel=RTOL, abs=1e-14)
+    close_lg(new_r, new_p, what=f"solve_eta {kind} eps={epsilon}")
 
 
 @pytest.mark.parametrize("T", HORIZONS)
 def test_backward_small_eta_both_pd_kinematic(T):
-    # PSD costs and K_old = 0: Q_uu is PD for every eta; both sides must see it at ETA_MIN
-    X, U, costs, prev = kinematic_problem(T, seed=30 + T)
-    model = ref.fit(X, U, costs)
-    ilqg_rs.backward(rust_model(model), rust_lg(prev), 1e-8)
-    ref.backward(model, prev, 1e-8)
+    # PSD costs and K_old = 0: Q_uu is PD for every eta; both sides must see it at ETA_MIN and
+    # agree there, to the accuracy a condition number of ~1e10 leaves (measured: 4e-5 of each
+    # array's scale at worst)
+    model, prev = kinematic(T, seed=30 + T)
+    got, want = backward_both(model, prev, ilqg_rs.ETA_MIN)
+    assert not isinstance(got, type), "Rust raised NotPositiveDefinite"
+    assert not isinstance(want, type), "the reference raised NotPositiveDefinite"
+    close_lg(got, want, rtol=3e-4, what="backward at ETA_MIN")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
+from conftest import MODEL_FIELDS, random_controller, random_model, spd
 
 NAN, INF = float("nan"), float("inf")
 
@@ -27,11 +28,6 @@ def expect(exc, call, *fragments):
     pytest.fail(f"no exception (expected {exc.__name__} with {fragments})")
 
 
-def spd(rng, k):
-    a = rng.standard_normal((k, k))
-    return a @ a.T / k + 0.5 * np.eye(k)
-
-
 # ---------------------------------------------------------------------------------------------
 # LinearGaussian
 # ---------------------------------------------------------------------------------------------
@@ -40,10 +36,7 @@ T, m, n = 2, 2, 3
 
 
 def lg_args():
-    rng = np.random.default_rng(1)
-    return dict(
-        K=rng.standard_normal((T, m, n)), k=rng.standard_normal((T, m)), cov=np.stack([spd(rng, m) for _ in range(T)])
-    )
+    return dict(zip(("K", "k", "cov"), random_controller(np.random.default_rng(1), T, n, m, gain=1.0), strict=True))
 
 
 def make_lg(**changes):
@@ -124,7 +117,7 @@ def test_linear_gaussian_accepts_lists_integers_and_non_contiguous_arrays():
     rng = np.random.default_rng(2)
     K = rng.standard_normal((T, m, 2 * n))[:, :, ::2]  # strided view
     k = np.asfortranarray(rng.standard_normal((T, m)))
-    cov = np.stack([spd(rng, m) for _ in range(T)]).transpose(0, 2, 1)  # symmetric anyway
+    cov = np.stack([spd(rng, m, 0.5) for _ in range(T)]).transpose(0, 2, 1)  # symmetric anyway
     c = ilqg_rs.LinearGaussian(K, k, cov)
     np.testing.assert_array_equal(c.K, K)
     np.testing.assert_array_equal(c.k, k)
@@ -180,28 +173,15 @@ def test_act_accepts_lists_and_integers():
 # LocalModel
 # ---------------------------------------------------------------------------------------------
 
-NAMES = ["F", "f", "dyn_cov", "cost_zz", "cost_z", "final_xx", "final_x", "x0_mean", "x0_cov"]
-
 
 def lm_args():
-    rng = np.random.default_rng(3)
-    return dict(
-        F=rng.standard_normal((T, n, n + m)),
-        f=rng.standard_normal((T, n)),
-        dyn_cov=np.stack([0.1 * spd(rng, n) for _ in range(T)]),
-        cost_zz=np.stack([spd(rng, n + m) for _ in range(T)]),
-        cost_z=rng.standard_normal((T, n + m)),
-        final_xx=spd(rng, n),
-        final_x=rng.standard_normal(n),
-        x0_mean=rng.standard_normal(n),
-        x0_cov=0.1 * spd(rng, n),
-    )
+    return random_model(np.random.default_rng(3), T, n, m)
 
 
 def make_lm(**changes):
     args = lm_args()
     args.update(changes)
-    return ilqg_rs.LocalModel(*[args[k] for k in NAMES])
+    return ilqg_rs.LocalModel(*[args[k] for k in MODEL_FIELDS])
 
 
 @pytest.mark.parametrize(
@@ -228,7 +208,7 @@ def test_local_model_shapes(name, shape, fragments):
     expect(ValueError, lambda: make_lm(**{name: np.zeros(shape)}), *fragments)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", MODEL_FIELDS)
 @pytest.mark.parametrize("bad", [NAN, INF])
 def test_local_model_non_finite(name, bad):
     value = lm_args()[name].copy()
@@ -274,9 +254,9 @@ def test_local_model_accepts_lists_and_integers():
     args["x0_cov"] = np.eye(n, dtype=int)
     args["cost_zz"] = np.stack([np.eye(n + m, dtype=int)] * T)
     args["final_xx"] = np.eye(n, dtype=int)
-    from_ints = ilqg_rs.LocalModel(*[args[k] for k in NAMES])
-    from_lists = ilqg_rs.LocalModel(*[args[k].tolist() for k in NAMES])
-    from_floats = ilqg_rs.LocalModel(*[args[k].astype(float) for k in NAMES])
+    from_ints = ilqg_rs.LocalModel(*[args[k] for k in MODEL_FIELDS])
+    from_lists = ilqg_rs.LocalModel(*[args[k].tolist() for k in MODEL_FIELDS])
+    from_floats = ilqg_rs.LocalModel(*[args[k].astype(float) for k in MODEL_FIELDS])
     assert from_ints == from_floats and from_lists == from_floats
     assert from_ints.F.dtype == np.float64
 

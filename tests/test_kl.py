@@ -1,84 +1,36 @@
 """Trajectory KL, state marginals and the eta search.
 
-KL(p_new(tau) || p_old(tau)) under the model's linear-Gaussian dynamics is checked three ways,
-all written here: a Monte Carlo estimate (sampling trajectories from the new controller with
-NumPy and averaging log p_new(u|x) - log p_old(u|x)), and the closed-form KL between the two
-joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T).
+KL(p_new(tau) || p_old(tau)) under the model's linear-Gaussian dynamics is checked two ways,
+both in NumPy: a Monte Carlo estimate (``conftest.monte_carlo_kl``: trajectories sampled from
+the new controller, averaging log p_new(u|x) - log p_old(u|x)), and the closed-form KL between
+the two joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T), written here.
 """
 
 import numpy as np
 import pytest
 
+import conftest
 import ilqg_rs
+from conftest import monte_carlo_kl, sample_trajectories, spd
 
 T, n, m = 3, 3, 2
 N_MC = 200_000
 
 
-def spd(rng, k, floor=0.3, scale=1.0):
-    a = rng.standard_normal((k, k))
-    return scale * (a @ a.T / k + floor * np.eye(k))
-
-
-def random_model(rng, with_cost=True):
-    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.6 * rng.standard_normal((T, n, m))], axis=2)
-    f = 0.3 * rng.standard_normal((T, n))
-    dyn_cov = np.stack([spd(rng, n, scale=0.05) for _ in range(T)])
-    if with_cost:
-        cost_zz = np.stack([spd(rng, n + m) for _ in range(T)])
-        cost_z = rng.standard_normal((T, n + m))
-        final_xx = spd(rng, n, scale=3.0)
-        final_x = rng.standard_normal(n)
-    else:
-        cost_zz = np.zeros((T, n + m, n + m))
-        cost_z = np.zeros((T, n + m))
-        final_xx = np.zeros((n, n))
-        final_x = np.zeros(n)
-    x0_mean = rng.standard_normal(n)
-    x0_cov = spd(rng, n, scale=0.2)
-    return ilqg_rs.LocalModel(F, f, dyn_cov, cost_zz, cost_z, final_xx, final_x, x0_mean, x0_cov)
+def random_model(rng):
+    return ilqg_rs.LocalModel(**conftest.random_model(rng, T, n, m))
 
 
 def random_controller(rng, base=None, spread=0.3):
+    """A random controller, or one ``spread`` away from ``base``."""
     if base is None:
-        K = 0.4 * rng.standard_normal((T, m, n))
-        k = rng.standard_normal((T, m))
-        cov = np.stack([spd(rng, m, floor=0.5) for _ in range(T)])
-    else:
-        K = base.K + spread * rng.standard_normal((T, m, n))
-        k = base.k + spread * rng.standard_normal((T, m))
-        cov = np.stack([c @ (np.eye(m) + spread * spd(rng, m, floor=0.1)) for c in base.cov])
-        cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
-        cov = np.stack([c + 0.05 * np.eye(m) for c in cov])
+        return ilqg_rs.LinearGaussian(*conftest.random_controller(rng, T, n, m, gain=0.4, floor=0.5))
+    K = base.K + spread * rng.standard_normal((T, m, n))
+    k = base.k + spread * rng.standard_normal((T, m))
+    cov = np.stack([c @ (np.eye(m) + spread * spd(rng, m, 0.1)) for c in base.cov])
+    cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+    cov = np.stack([c + 0.05 * np.eye(m) for c in cov])
     return ilqg_rs.LinearGaussian(K, k, cov)
-
-
-def gaussian_logpdf(u, mean, cov):
-    L = np.linalg.cholesky(cov)
-    r = np.linalg.solve(L, (u - mean).T).T
-    return -0.5 * np.sum(r**2, axis=1) - np.log(np.diag(L)).sum() - 0.5 * cov.shape[0] * np.log(2 * np.pi)
-
-
-def sample_trajectories(rng, model, ctrl, N):
-    """States (N, T+1, n), actions (N, T, m) from ctrl through the model's dynamics."""
-    X = np.zeros((N, T + 1, n))
-    U = np.zeros((N, T, m))
-    X[:, 0] = rng.multivariate_normal(model.x0_mean, model.x0_cov, size=N)
-    for t in range(T):
-        mean = X[:, t] @ ctrl.K[t].T + ctrl.k[t]
-        U[:, t] = mean + rng.standard_normal((N, m)) @ np.linalg.cholesky(ctrl.cov[t]).T
-        z = np.hstack([X[:, t], U[:, t]])
-        X[:, t + 1] = z @ model.F[t].T + model.f[t] + rng.multivariate_normal(np.zeros(n), model.dyn_cov[t], size=N)
-    return X, U
-
-
-def monte_carlo_kl(rng, model, new, old, N=N_MC):
-    X, U = sample_trajectories(rng, model, new, N)
-    total = np.zeros(N)
-    for t in range(T):
-        total += gaussian_logpdf(U[:, t], X[:, t] @ new.K[t].T + new.k[t], new.cov[t])
-        total -= gaussian_logpdf(U[:, t], X[:, t] @ old.K[t].T + old.k[t], old.cov[t])
-    return total.mean(), total.std() / np.sqrt(N)
 
 
 def joint_gaussian(model, ctrl):
@@ -132,7 +84,7 @@ def test_kl_matches_monte_carlo(seed):
     old = random_controller(rng)
     new = random_controller(rng, base=old)
     kl = ilqg_rs.kl_divergence(new, old, model)
-    est, se = monte_carlo_kl(np.random.default_rng(seed + 1000), model, new, old)
+    est, se = monte_carlo_kl(np.random.default_rng(seed + 1000), model, new, old, N_MC)
     assert kl > 0.05  # a non-trivial case
     assert abs(kl - est) <= 4 * se, f"kl {kl} vs Monte Carlo {est} +- {se}"
 
@@ -350,19 +302,9 @@ def test_kl_and_marginals_with_a_fixed_start_and_noise_free_dynamics():
     )
     old = random_controller(rng)
     new = random_controller(rng, base=old)
-    rs = np.random.default_rng(62)
-    N = N_MC
-    X = np.zeros((N, T + 1, n))
-    X[:, 0] = model.x0_mean
-    total = np.zeros(N)
-    for t in range(T):
-        U = X[:, t] @ new.K[t].T + new.k[t] + rs.standard_normal((N, m)) @ np.linalg.cholesky(new.cov[t]).T
-        total += gaussian_logpdf(U, X[:, t] @ new.K[t].T + new.k[t], new.cov[t])
-        total -= gaussian_logpdf(U, X[:, t] @ old.K[t].T + old.k[t], old.cov[t])
-        X[:, t + 1] = np.hstack([X[:, t], U]) @ model.F[t].T + model.f[t]
     kl = ilqg_rs.kl_divergence(new, old, model)
-    se = total.std() / np.sqrt(N)
-    assert abs(kl - total.mean()) <= 4 * se
+    est, se = monte_carlo_kl(np.random.default_rng(62), model, new, old, N_MC)
+    assert abs(kl - est) <= 4 * se
     means, covs = ilqg_rs.state_marginals(model, new)
     ref_means, ref_covs = exact_marginals(model, new)
     np.testing.assert_allclose(means, ref_means, rtol=1e-10, atol=1e-12)

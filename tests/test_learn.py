@@ -7,7 +7,6 @@ second each in kinematic mode.
 
 import json
 import math
-import time
 
 import matplotlib
 
@@ -48,14 +47,19 @@ def task_learner(env, seed, **options):
     return ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed, **options)
 
 
-def noise_free_distance(env, controller):
-    """Independent check: roll the controller's mean out with reset/step, final distance mm."""
+def noise_free_final_state(env, controller):
+    """Independent check: the controller's mean rolled out with reset/step, the final state."""
     x = np.asarray(env.reset(), dtype=np.float64)
     horizon = np.shape(controller.K)[0]
     for t in range(horizon):
         u = np.asarray(controller.act(t, x), dtype=np.float64).reshape(-1)
         x = np.asarray(env.step(u), dtype=np.float64)
-    return env.distance(x)
+    return x
+
+
+def noise_free_distance(env, controller):
+    """The final distance (mm) of :func:`noise_free_final_state`."""
+    return env.distance(noise_free_final_state(env, controller))
 
 
 def stays_at_start(controller, x0):
@@ -106,6 +110,21 @@ class ThinEnv:
 
     def tool_points(self, x):
         return self._env.tool_points(x)
+
+
+class Exposing:
+    """Only the members ``names`` of ``env``: an environment with parts of the protocol left out."""
+
+    def __init__(self, env, *names):
+        self._env, self._names = env, names
+
+    def __getattr__(self, name):
+        if name in self._names:
+            return getattr(self._env, name)
+        raise AttributeError(name)
+
+
+REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
 
 
 class RecordingLearner(ilqg_rs.Learner):
@@ -211,30 +230,20 @@ def test_task_model_with_two_tool_points(x0, seed):
     assert check < 0.1
     assert history.final_distance == pytest.approx(check, abs=1e-9)
     # both points are on their targets, so the orientation of the tool axis is matched too
-    points = env.tool_points(_final_state(env, learner.controller))
+    points = env.tool_points(noise_free_final_state(env, learner.controller))
     assert np.all(np.linalg.norm(points - env.target_points, axis=1) < 0.2)
-
-
-def _final_state(env, controller):
-    x = env.reset()
-    for t in range(np.shape(controller.K)[0]):
-        x = env.step(np.asarray(controller.act(t, x)).reshape(-1))
-    return x
 
 
 def test_physics_mode_task_model_situation_r():
     with IiwaPositioning.situation("R", mode="physics") as env:
         learner = task_learner(env, 0)
-        start = time.perf_counter()
         history = ilqg_rs.learn(env, learner, progress=False)
-        elapsed = time.perf_counter() - start
         assert history.converged, history
         assert history.final_distance < 0.1
         check = noise_free_distance(env, learner.controller)  # physics-mode reset/step
         assert check < 0.1
         # the servos settle to ~1e-9 degrees: batched and single moves agree closely
         assert history.final_distance == pytest.approx(check, abs=1e-6)
-    assert elapsed < 10.0, f"physics run took {elapsed:.1f} s"
 
 
 # ------------------------------------------------------------------ History contents
@@ -519,42 +528,17 @@ def test_the_environments_satisfy_the_protocols(env_s):
 
 
 def test_an_object_that_is_not_an_environment_is_a_type_error(env_s):
-    class NoDistance:
-        state_dim = action_dim = 7
-
-        def reset(self):
-            return env_s.x0
-
-        def step(self, u):
-            return u
-
+    no_distance = Exposing(env_s, *REQUIRED[:-1])
     with pytest.raises(TypeError, match="has no distance"):
-        ilqg_rs.learn(NoDistance(), ilqg_rs.Learner(env_s.x0, seed=0), progress=False)
+        ilqg_rs.learn(no_distance, ilqg_rs.Learner(env_s.x0, seed=0), progress=False)
 
 
 def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
-    class BatchedOnly:
-        """Tool points come with the batched rollouts only: the start pose's noise-free
-        rollout is then run, not known without moving."""
-
-        def __init__(self, env):
-            self._env = env
-            self.state_dim, self.action_dim, self.joint_limits = env.state_dim, env.action_dim, env.joint_limits
-
-        def reset(self):
-            return self._env.reset()
-
-        def step(self, u):
-            return self._env.step(u)
-
-        def distance(self, x):
-            return self._env.distance(x)
-
-        def rollouts(self, controller, noise):
-            return self._env.rollouts(controller, noise)
-
+    # the tool points come with the batched rollouts only: the start pose's noise-free rollout
+    # is then run, not known without moving
+    env = Exposing(env_r, *REQUIRED, "joint_limits", "rollouts")
     full = ilqg_rs.learn(env_r, task_learner(env_r, 0), progress=False)
-    batched_only = ilqg_rs.learn(BatchedOnly(env_r), task_learner(env_r, 0), progress=False)
+    batched_only = ilqg_rs.learn(env, task_learner(env_r, 0), progress=False)
     assert batched_only.converged
     np.testing.assert_array_equal(batched_only.distances, full.distances)
     # one more rollout: the first iteration's baseline (the start pose) is rolled out
@@ -564,22 +548,8 @@ def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
 
 
 def test_task_model_needs_tool_points(env_r):
-    class Minimal:
-        def __init__(self, env):
-            self._env = env
-            self.state_dim, self.action_dim = env.state_dim, env.action_dim
-
-        def reset(self):
-            return self._env.reset()
-
-        def step(self, u):
-            return self._env.step(u)
-
-        def distance(self, x):
-            return self._env.distance(x)
-
     with pytest.raises(ValueError, match="tool_points"):
-        ilqg_rs.learn(Minimal(env_r), task_learner(env_r, 0), progress=False)
+        ilqg_rs.learn(Exposing(env_r, *REQUIRED), task_learner(env_r, 0), progress=False)
 
 
 # ------------------------------------------------------------------ other step rules

@@ -13,36 +13,21 @@ import numpy as np
 import pytest
 
 import ilqg_rs
+from conftest import random_controller, random_model, spd
 
 # ---------------------------------------------------------------------------------------------
 # problems
 # ---------------------------------------------------------------------------------------------
 
 
-def spd(rng, k, floor=0.5, scale=1.0):
-    a = rng.standard_normal((k, k))
-    return scale * (a @ a.T / k + floor * np.eye(k))
-
-
 def random_problem(seed, n, m, T):
-    """A random affine time-varying system with quadratic costs (cross terms included)."""
+    """A random affine time-varying system with quadratic costs (full Hessian blocks: x-u cross
+    terms included) and a random previous controller."""
     rng = np.random.default_rng(seed)
-    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.7 * rng.standard_normal((T, n, m))], axis=2)
-    f = 0.5 * rng.standard_normal((T, n))
-    cost_zz = np.stack([spd(rng, n + m, floor=0.3) for _ in range(T)])  # full blocks: x-u cross terms
-    cost_z = rng.standard_normal((T, n + m))
-    final_xx = spd(rng, n, floor=0.3, scale=2.0)
-    final_x = rng.standard_normal(n)
-    x0_mean = rng.standard_normal(n)
-    x0_cov = 0.1 * spd(rng, n)
-    dyn_cov = np.stack([0.01 * spd(rng, n) for _ in range(T)])
-    model = ilqg_rs.LocalModel(F, f, dyn_cov, cost_zz, cost_z, final_xx, final_x, x0_mean, x0_cov)
-    prev = ilqg_rs.LinearGaussian(
-        0.5 * rng.standard_normal((T, m, n)),
-        rng.standard_normal((T, m)),
-        np.stack([spd(rng, m, floor=0.5) for _ in range(T)]),
-    )
-    arrays = dict(F=F, f=f, cost_zz=cost_zz, cost_z=cost_z, final_xx=final_xx, final_x=final_x)
+    fields = random_model(rng, T, n, m, noise=0.01)
+    model = ilqg_rs.LocalModel(**fields)
+    prev = ilqg_rs.LinearGaussian(*random_controller(rng, T, n, m, gain=0.5, floor=0.5))
+    arrays = {name: fields[name] for name in ("F", "f", "cost_zz", "cost_z", "final_xx", "final_x")}
     return model, prev, arrays
 
 
@@ -183,7 +168,7 @@ def test_old_controller_influence_vanishes_as_eta_goes_to_zero(n, m, T, seed):
     other = ilqg_rs.LinearGaussian(
         rng.standard_normal((T, m, n)),
         3.0 * rng.standard_normal((T, m)),
-        np.stack([spd(rng, m, floor=0.2, scale=4.0) for _ in range(T)]),
+        np.stack([spd(rng, m, 0.2, 4.0) for _ in range(T)]),
     )
     a = ilqg_rs.backward(model, prev, 1e-9)
     b = ilqg_rs.backward(model, other, 1e-9)
@@ -303,7 +288,7 @@ def test_user_built_controller_acts_with_the_lower_cholesky_factor():
     T, m, n = 2, 3, 2
     K = rng.standard_normal((T, m, n))
     k = rng.standard_normal((T, m))
-    cov = np.stack([spd(rng, m) for _ in range(T)])
+    cov = np.stack([spd(rng, m, 0.5) for _ in range(T)])
     c = ilqg_rs.LinearGaussian(K, k, cov)
     x = rng.standard_normal(n)
     e = rng.standard_normal(m)

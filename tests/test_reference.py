@@ -18,6 +18,9 @@ import sys
 import numpy as np
 import pytest
 
+import conftest
+from conftest import kinematic_problem, monte_carlo_kl, spd
+
 _PATH = pathlib.Path(__file__).resolve().parent.parent / "python" / "ilqg_rs" / "reference.py"
 
 
@@ -40,16 +43,8 @@ ref = _load_reference()
 # ----------------------------------------------------------------------------------------
 
 
-def random_spd(rng, k, scale=1.0, floor=0.1):
-    A = rng.standard_normal((k, k))
-    return scale * (A @ A.T / k + floor * np.eye(k))
-
-
-def random_controller(rng, T, n, m, gain=0.3, cov_scale=1.0):
-    K = gain * rng.standard_normal((T, m, n))
-    k = rng.standard_normal((T, m))
-    cov = np.stack([random_spd(rng, m, cov_scale) for _ in range(T)])
-    return ref.RefLinearGaussian(K, k, cov)
+def random_controller(rng, T, n, m, **options):
+    return ref.RefLinearGaussian(*conftest.random_controller(rng, T, n, m, **options))
 
 
 class LQRProblem:
@@ -61,11 +56,11 @@ class LQRProblem:
         self.A = np.eye(n) + 0.3 * rng.standard_normal((T, n, n))
         self.B = rng.standard_normal((T, n, m))
         self.c = rng.standard_normal((T, n))
-        self.Q = np.stack([random_spd(rng, n) for _ in range(T)])
+        self.Q = np.stack([spd(rng, n, 0.1) for _ in range(T)])
         self.q = rng.standard_normal((T, n))
-        self.R = np.stack([random_spd(rng, m, floor=0.5) for _ in range(T)])
+        self.R = np.stack([spd(rng, m, 0.5) for _ in range(T)])
         self.r = rng.standard_normal((T, m))
-        self.Qf = random_spd(rng, n)
+        self.Qf = spd(rng, n, 0.1)
         self.qf = rng.standard_normal(n)
 
     def model(self, x0_mean=None):
@@ -191,9 +186,10 @@ def test_backward_any_eta_is_lqr_with_prior_on_u(eta):
 
 
 def test_backward_matches_crocoddyl_ddp():
-    """Third-party check (optional): crocoddyl's DDP backward pass on the same surrogate LQR
-    (K_old = 0, so the prior only adds P to R and -P k_old to r) gives the same feedback."""
-    crocoddyl = pytest.importorskip("crocoddyl")
+    """Third-party check: crocoddyl's DDP backward pass on the same surrogate LQR (K_old = 0,
+    so the prior only adds P to R and -P k_old to r) gives the same feedback."""
+    import crocoddyl  # in the test extra
+
     rng = np.random.default_rng(8)
     T, n, m, eta = 6, 4, 3, 0.5
     lqr = LQRProblem(rng, T, n, m)
@@ -301,17 +297,8 @@ def test_backward_fitted_kinematic_model_pd_at_eta_min(T):
     # the same property on a fitted model (PSD-projected Hessians with exact-zero eigenvalues,
     # fitted dynamics): Q_uu >= P stays PD down to ETA_MIN, and the gains stay accurate enough
     # that the KL is a smooth function of eta (1/eta scaling of the cost-driven part)
-    rng = np.random.default_rng(18 + T)
-    N, n = 40, 7
-    x0 = rng.uniform(-30, 30, n)
-    target = x0 + rng.uniform(-10, 10, n)
-    J = 10.0 * rng.standard_normal((3, n))
-    X = np.zeros((N, T + 1, n))
-    X[:, 0] = x0
-    U = x0 + rng.standard_normal((N, T, n))
-    X[:, 1:] = U + 0.01 * rng.standard_normal((N, T, n))
-    dd = (X - target) @ J.T
-    costs = np.sum(dd * dd, axis=2) + 1e-3 * rng.standard_normal((N, T + 1))
+    n = 7
+    X, U, costs, x0 = kinematic_problem(T, seed=18 + T, n=n)
     model = ref.fit(X, U, costs)
     prev = ref.RefLinearGaussian(np.zeros((T, n, n)), np.tile(x0, (T, 1)), np.tile(np.eye(n), (T, 1, 1)))
     kls = []
@@ -376,7 +363,7 @@ def test_fit_recovers_exact_dynamics_and_state_cost(N, n, m, psd, ridge):
     rng = np.random.default_rng(N + n)
     T = 4
     X, U, A, B, c = exact_samples(rng, N, T, n, m)
-    Hs = [random_spd(rng, n) if psd else rng.standard_normal((n, n)) for _ in range(T + 1)]
+    Hs = [spd(rng, n, 0.1) if psd else rng.standard_normal((n, n)) for _ in range(T + 1)]
     Hs = [0.5 * (H + H.T) for H in Hs]
     gs = rng.standard_normal((T + 1, n))
     costs = np.stack([quadratic(X[:, t], Hs[t], gs[t], 3.0 * t) for t in range(T + 1)], axis=1)
@@ -446,7 +433,7 @@ def test_fit_drops_zero_variance_directions():
     X = rng.standard_normal((N, T + 1, n))
     X[:, 1, 2] = 5.0  # x_1[2] constant: its curvature is not identifiable
     U = rng.standard_normal((N, T, m))
-    H = random_spd(rng, n)
+    H = spd(rng, n, 0.1)
     g = rng.standard_normal(n)
     costs = np.zeros((N, T + 1))
     costs[:, 1] = quadratic(X[:, 1], H, g, 1.0)
@@ -518,44 +505,8 @@ def test_fit_rejects_bad_input():
 # ----------------------------------------------------------------------------------------
 
 
-def random_model(rng, T, n, m, x0_spread=0.5, noise=0.1):
-    d = n + m
-    F = np.concatenate([np.eye(n) + 0.2 * rng.standard_normal((T, n, n)), 0.5 * rng.standard_normal((T, n, m))], axis=2)
-    dyn_cov = np.stack([noise * random_spd(rng, n) for _ in range(T)])
-    cost_zz = np.stack([random_spd(rng, d) for _ in range(T)])
-    x0c = rng.standard_normal((n, n)) * x0_spread
-    return ref.RefLocalModel(
-        F=F,
-        f=rng.standard_normal((T, n)),
-        dyn_cov=dyn_cov,
-        cost_zz=cost_zz,
-        cost_z=rng.standard_normal((T, d)),
-        final_xx=random_spd(rng, n),
-        final_x=rng.standard_normal(n),
-        x0_mean=rng.standard_normal(n),
-        x0_cov=x0c @ x0c.T,
-    )
-
-
-def log_gauss(u, mean, cov):
-    """log N(u; mean, cov) for rows u (M, m), mean (M, m)."""
-    L = np.linalg.cholesky(cov)
-    y = np.linalg.solve(L, (u - mean).T)
-    return -0.5 * np.sum(y**2, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * cov.shape[0] * np.log(2 * np.pi)
-
-
-def monte_carlo_kl(rng, new, prev, model, M):
-    T, n = model.T, model.n
-    m = model.m
-    x = rng.multivariate_normal(model.x0_mean, model.x0_cov, size=M, method="eigh")
-    total = np.zeros(M)
-    for t in range(T):
-        u = new.act(t, x, rng.standard_normal((M, m)))
-        total += log_gauss(u, x @ new.K[t].T + new.k[t], new.cov[t])
-        total -= log_gauss(u, x @ prev.K[t].T + prev.k[t], prev.cov[t])
-        w = rng.multivariate_normal(np.zeros(n), model.dyn_cov[t], size=M, method="eigh")
-        x = np.concatenate([x, u], axis=1) @ model.F[t].T + model.f[t] + w
-    return total.mean(), total.std(ddof=1) / np.sqrt(M)
+def random_model(rng, T, n, m, **options):
+    return ref.RefLocalModel(**conftest.random_model(rng, T, n, m, **options))
 
 
 @pytest.mark.parametrize("T,n,m,seed", [(1, 2, 2, 0), (4, 3, 2, 1), (8, 4, 3, 2)])
@@ -565,7 +516,7 @@ def test_kl_matches_monte_carlo(T, n, m, seed):
     prev = random_controller(rng, T, n, m)
     new = random_controller(rng, T, n, m, cov_scale=0.7)
     kl = ref.kl_divergence(new, prev, model)
-    est, se = monte_carlo_kl(rng, new, prev, model, M=40000)
+    est, se = monte_carlo_kl(rng, model, new, prev, 40000)
     assert kl > 0
     assert abs(est - kl) < 4 * se, (kl, est, se)
 
@@ -577,7 +528,7 @@ def test_kl_matches_monte_carlo_for_backward_controller():
     prev = random_controller(rng, T, n, m)
     new = ref.backward(model, prev, 2.0)
     kl = ref.kl_divergence(new, prev, model)
-    est, se = monte_carlo_kl(rng, new, prev, model, M=40000)
+    est, se = monte_carlo_kl(rng, model, new, prev, 40000)
     assert abs(est - kl) < 4 * se, (kl, est, se)
 
 

@@ -11,11 +11,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-
-
-def spd(rng, k, floor=0.5):
-    a = rng.standard_normal((k, k))
-    return a @ a.T / k + floor * np.eye(k)
+from conftest import spd
 
 
 def symmetric(rng, k):
@@ -237,7 +233,7 @@ def test_psd_projection_is_the_nearest_psd_matrix():
         g = b[t] + hessians[t] @ xbar
         assert_close(lin_fit, g - H_psd @ xbar, 1e-6)
     # a PSD Hessian is left as it is
-    pos = [None] + [spd(rng, n) for _ in range(T)]
+    pos = [None] + [spd(rng, n, 0.5) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(32, N, T, n, m, pos)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=True)
     assert_close(model.final_xx, pos[T], 1e-7)
@@ -258,7 +254,7 @@ def test_psd_projection_differs_from_unprojected_fit():
 def test_cost_r2_is_below_one_on_noisy_costs():
     n, m, T, N = 3, 2, 2, 200
     rng = np.random.default_rng(50)
-    hessians = [None] + [spd(rng, n) for _ in range(T)]
+    hessians = [None] + [spd(rng, n, 0.5) for _ in range(T)]
     X, U, costs, _ = exact_state_cost_batch(51, N, T, n, m, hessians)
     clean = ilqg_rs.fit(X, U, costs)
     assert np.all(clean.cost_r2 > 1 - 1e-9)
@@ -320,7 +316,7 @@ def test_fixed_start_state_is_handled():
     X[:, 0] = x0
     for t in range(T):
         X[:, t + 1] = X[:, t] @ A[t].T + U[:, t] @ B[t].T + c[t]
-    H = spd(rng, n)
+    H = spd(rng, n, 0.5)
     costs = np.zeros((N, T + 1))
     for t in range(T + 1):
         costs[:, t] = quad(X[:, t], H, np.zeros(n), 0.0)
@@ -381,7 +377,7 @@ def test_held_joint_lowers_the_sample_requirement():
     X = random_states(rng, N, T, n)
     X[:, :, 4] = -1.0
     U = rng.standard_normal((N, T, m))
-    H = spd(rng, n)
+    H = spd(rng, n, 0.5)
     costs = np.stack([quad(X[:, t], H, np.zeros(n), 0.0) for t in range(T + 1)], axis=1)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=False)
     keep = [i for i in range(n) if i != 4]
