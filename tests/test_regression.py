@@ -1,6 +1,6 @@
 """ilqg_rs.fit: dynamics and quadratic cost regressions on exact and noisy synthetic data.
 
-Layout (core_spec.md): the "state" cost model fits c_t as a quadratic in x_t for t = 1..T;
+Layout of the fitted model: the "state" cost model fits c_t as a quadratic in x_t for t = 1..T;
 t = 1..T-1 go to stage t's x block (cost_zz[t][:n, :n], cost_z[t][:n], action blocks 0),
 t = T goes to final_xx/final_x, stage 0 is 0. "state_action" fits c_{t+1} as a quadratic in
 z_t = [x_t; u_t] into stage t, final cost 0. The linear terms are absolute:
@@ -165,7 +165,7 @@ def test_state_cost_fit_recovers_an_exact_quadratic_layout(N):
 
 
 def spec_quad_fit(x, c, lam):
-    """core_spec.md's quad_fit with a fixed ridge, written out in NumPy: whiten, quadratic
+    """The core's quadratic cost fit with a fixed ridge, written out in NumPy: whiten, quadratic
     features, centred ridge regression, back to x coordinates. Returns (H, g, xbar)."""
     N, _ = x.shape
     xbar = x.mean(axis=0)

@@ -1,7 +1,8 @@
 """``KstArm``: our own client for a KUKA LBR iiwa behind the KUKA Sunrise Toolbox server.
 
 The command words and replies are listed (with where they were checked) in
-:mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment (DESIGN §3):
+:mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment
+(:class:`ilqg_rs.Environment`, with ``tool_points`` and ``joint_limits``):
 ``ilqg_rs.learn(arm, learner)`` drives it like the simulated ``IiwaPositioning``.
 
 Units: joint angles in degrees in this API (radians on the wire), positions in mm in the robot's

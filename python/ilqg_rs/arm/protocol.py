@@ -49,8 +49,8 @@ only; no code copied):
   in ``KST_1.7_iiwa_universal_noFlange_LTS/``), ``StringManipulationFunctions.java``
   (``jRelVel``: the second ``_`` token is parsed as a double).
 
-DESIGN §6 says joint targets go out with 4 decimals; the public client writes ``%0.5f`` and the
-server parses with ``Double.parseDouble`` (any precision). 4 decimals in radians is up to
+Joint targets need more than 4 decimals: the public client writes ``%0.5f`` and the server
+parses with ``Double.parseDouble`` (any precision), while 4 decimals in radians is up to
 5e-5 rad (0.003°) per joint of rounding, about 0.05 mm per joint at 1 m reach: too coarse for
 0.1 mm. :func:`encode_joint_target` therefore takes ``decimals`` (default 5, as the public
 client).
