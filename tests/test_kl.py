@@ -1,85 +1,36 @@
 """Trajectory KL, state marginals and the eta search.
 
-KL(p_new(tau) || p_old(tau)) under the model's linear-Gaussian dynamics is checked three ways,
-all written here: a Monte Carlo estimate (sampling trajectories from the new controller with
-NumPy and averaging log p_new(u|x) - log p_old(u|x)), and the closed-form KL between the two
-joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T).
+KL(p_new(tau) || p_old(tau)) under the model's linear-Gaussian dynamics is checked two ways,
+both in NumPy: a Monte Carlo estimate (``conftest.monte_carlo_kl``: trajectories sampled from
+the new controller, averaging log p_new(u|x) - log p_old(u|x)), and the closed-form KL between
+the two joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T), written here.
 """
 
 import numpy as np
 import pytest
 
+import conftest
 import ilqg_rs
+from conftest import monte_carlo_kl, sample_trajectories, spd
 
 T, n, m = 3, 3, 2
 N_MC = 200_000
 
 
-def spd(rng, k, floor=0.3, scale=1.0):
-    a = rng.standard_normal((k, k))
-    return scale * (a @ a.T / k + floor * np.eye(k))
-
-
-def random_model(rng, with_cost=True):
-    F = np.concatenate([np.eye(n) + 0.3 * rng.standard_normal((T, n, n)), 0.6 * rng.standard_normal((T, n, m))],
-                       axis=2)
-    f = 0.3 * rng.standard_normal((T, n))
-    dyn_cov = np.stack([spd(rng, n, scale=0.05) for _ in range(T)])
-    if with_cost:
-        cost_zz = np.stack([spd(rng, n + m) for _ in range(T)])
-        cost_z = rng.standard_normal((T, n + m))
-        final_xx = spd(rng, n, scale=3.0)
-        final_x = rng.standard_normal(n)
-    else:
-        cost_zz = np.zeros((T, n + m, n + m))
-        cost_z = np.zeros((T, n + m))
-        final_xx = np.zeros((n, n))
-        final_x = np.zeros(n)
-    x0_mean = rng.standard_normal(n)
-    x0_cov = spd(rng, n, scale=0.2)
-    return ilqg_rs.LocalModel(F, f, dyn_cov, cost_zz, cost_z, final_xx, final_x, x0_mean, x0_cov)
+def random_model(rng):
+    return ilqg_rs.LocalModel(**conftest.random_model(rng, T, n, m))
 
 
 def random_controller(rng, base=None, spread=0.3):
+    """A random controller, or one ``spread`` away from ``base``."""
     if base is None:
-        K = 0.4 * rng.standard_normal((T, m, n))
-        k = rng.standard_normal((T, m))
-        cov = np.stack([spd(rng, m, floor=0.5) for _ in range(T)])
-    else:
-        K = base.K + spread * rng.standard_normal((T, m, n))
-        k = base.k + spread * rng.standard_normal((T, m))
-        cov = np.stack([c @ (np.eye(m) + spread * spd(rng, m, floor=0.1)) for c in base.cov])
-        cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
-        cov = np.stack([c + 0.05 * np.eye(m) for c in cov])
+        return ilqg_rs.LinearGaussian(*conftest.random_controller(rng, T, n, m, gain=0.4, floor=0.5))
+    K = base.K + spread * rng.standard_normal((T, m, n))
+    k = base.k + spread * rng.standard_normal((T, m))
+    cov = np.stack([c @ (np.eye(m) + spread * spd(rng, m, 0.1)) for c in base.cov])
+    cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+    cov = np.stack([c + 0.05 * np.eye(m) for c in cov])
     return ilqg_rs.LinearGaussian(K, k, cov)
-
-
-def gaussian_logpdf(u, mean, cov):
-    L = np.linalg.cholesky(cov)
-    r = np.linalg.solve(L, (u - mean).T).T
-    return -0.5 * np.sum(r**2, axis=1) - np.log(np.diag(L)).sum() - 0.5 * cov.shape[0] * np.log(2 * np.pi)
-
-
-def sample_trajectories(rng, model, ctrl, N):
-    """States (N, T+1, n), actions (N, T, m) from ctrl through the model's dynamics."""
-    X = np.zeros((N, T + 1, n))
-    U = np.zeros((N, T, m))
-    X[:, 0] = rng.multivariate_normal(model.x0_mean, model.x0_cov, size=N)
-    for t in range(T):
-        mean = X[:, t] @ ctrl.K[t].T + ctrl.k[t]
-        U[:, t] = mean + rng.standard_normal((N, m)) @ np.linalg.cholesky(ctrl.cov[t]).T
-        z = np.hstack([X[:, t], U[:, t]])
-        X[:, t + 1] = z @ model.F[t].T + model.f[t] + rng.multivariate_normal(np.zeros(n), model.dyn_cov[t], size=N)
-    return X, U
-
-
-def monte_carlo_kl(rng, model, new, old, N=N_MC):
-    X, U = sample_trajectories(rng, model, new, N)
-    total = np.zeros(N)
-    for t in range(T):
-        total += gaussian_logpdf(U[:, t], X[:, t] @ new.K[t].T + new.k[t], new.cov[t])
-        total -= gaussian_logpdf(U[:, t], X[:, t] @ old.K[t].T + old.k[t], old.cov[t])
-    return total.mean(), total.std() / np.sqrt(N)
 
 
 def joint_gaussian(model, ctrl):
@@ -95,13 +46,13 @@ def joint_gaussian(model, ctrl):
         A = np.linalg.cholesky(ctrl.cov[t])
         mean_u = ctrl.K[t] @ mean_x + ctrl.k[t]
         Lu = ctrl.K[t] @ Lx
-        Lu[:, col:col + m] += A
+        Lu[:, col : col + m] += A
         col += m
         W = np.linalg.cholesky(model.dyn_cov[t])
         Fx, Fu = model.F[t][:, :n], model.F[t][:, n:]
         mean_x = Fx @ mean_x + Fu @ mean_u + model.f[t]
         Lx = Fx @ Lx + Fu @ Lu
-        Lx[:, col:col + n] += W
+        Lx[:, col : col + n] += W
         col += n
         means += [mean_u, mean_x]
         maps += [Lu, Lx]
@@ -133,7 +84,7 @@ def test_kl_matches_monte_carlo(seed):
     old = random_controller(rng)
     new = random_controller(rng, base=old)
     kl = ilqg_rs.kl_divergence(new, old, model)
-    est, se = monte_carlo_kl(np.random.default_rng(seed + 1000), model, new, old)
+    est, se = monte_carlo_kl(np.random.default_rng(seed + 1000), model, new, old, N_MC)
     assert kl > 0.05  # a non-trivial case
     assert abs(kl - est) <= 4 * se, f"kl {kl} vs Monte Carlo {est} +- {se}"
 
@@ -216,8 +167,8 @@ def test_state_marginals_match_exact_propagation():
     mu, S = joint_gaussian(model, ctrl)
     for t in range(T + 1):
         i = t * (n + m)
-        np.testing.assert_allclose(means[t], mu[i:i + n], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(covs[t], S[i:i + n, i:i + n], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(means[t], mu[i : i + n], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(covs[t], S[i : i + n, i : i + n], rtol=1e-9, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -250,7 +201,7 @@ def test_solve_eta_inactive_bound_returns_eta_min():
     old = random_controller(rng)
     kl_min = ilqg_rs.kl_divergence(ilqg_rs.backward(model, old, ilqg_rs.ETA_MIN), old, model)
     epsilon = 2 * kl_min
-    ctrl, eta, kl = ilqg_rs.solve_eta(model, old, epsilon)
+    _, eta, kl = ilqg_rs.solve_eta(model, old, epsilon)
     assert eta == ilqg_rs.ETA_MIN
     assert kl <= 1.1 * epsilon
     assert kl == pytest.approx(kl_min, rel=1e-12)
@@ -260,8 +211,9 @@ def indefinite_model(rng, concavity):
     base = random_model(rng)
     cost_zz = base.cost_zz.copy()
     cost_zz[T - 1][n:, n:] -= concavity * np.eye(m)
-    return ilqg_rs.LocalModel(base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx,
-                              base.final_x, base.x0_mean, base.x0_cov)
+    return ilqg_rs.LocalModel(
+        base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx, base.final_x, base.x0_mean, base.x0_cov
+    )
 
 
 def test_solve_eta_inactive_bound_returns_the_pd_boundary():
@@ -270,7 +222,7 @@ def test_solve_eta_inactive_bound_returns_the_pd_boundary():
     old = random_controller(rng)
     with pytest.raises(ilqg_rs.NotPositiveDefinite):
         ilqg_rs.backward(model, old, ilqg_rs.ETA_MIN)
-    ctrl, eta, kl = ilqg_rs.solve_eta(model, old, 1e6)
+    _, eta, kl = ilqg_rs.solve_eta(model, old, 1e6)
     assert eta > ilqg_rs.ETA_MIN
     assert kl <= 1.1e6
     ilqg_rs.backward(model, old, eta)  # PD at eta
@@ -281,9 +233,17 @@ def test_solve_eta_inactive_bound_returns_the_pd_boundary():
 def test_pd_boundary_of_a_scalar_problem():
     """x_1 = x_0 + u_0, final cost -x_1^2 (final_xx = -2), old S = 1: Q_uu = -2/eta + 1,
     PD exactly for eta > 2."""
-    model = ilqg_rs.LocalModel(np.array([[[1.0, 1.0]]]), np.zeros((1, 1)), np.zeros((1, 1, 1)),
-                               np.zeros((1, 2, 2)), np.zeros((1, 2)), np.array([[-2.0]]), np.zeros(1),
-                               np.zeros(1), np.zeros((1, 1)))
+    model = ilqg_rs.LocalModel(
+        np.array([[[1.0, 1.0]]]),
+        np.zeros((1, 1)),
+        np.zeros((1, 1, 1)),
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 2)),
+        np.array([[-2.0]]),
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros((1, 1)),
+    )
     old = ilqg_rs.LinearGaussian(np.zeros((1, 1, 1)), np.zeros((1, 1)), np.ones((1, 1, 1)))
     _, eta, kl = ilqg_rs.solve_eta(model, old, 1e9)
     assert 2.0 < eta <= 2.0 * 1.0101
@@ -314,11 +274,13 @@ def test_controller_model_mismatch_is_a_value_error():
     model = random_model(rng)
     other = ilqg_rs.LinearGaussian(np.zeros((T + 1, m, n)), np.zeros((T + 1, m)), np.stack([np.eye(m)] * (T + 1)))
     good = random_controller(rng)
-    for call in (lambda: ilqg_rs.kl_divergence(other, good, model),
-                 lambda: ilqg_rs.kl_divergence(good, other, model),
-                 lambda: ilqg_rs.state_marginals(model, other),
-                 lambda: ilqg_rs.backward(model, other, 1.0),
-                 lambda: ilqg_rs.solve_eta(model, other, 1.0)):
+    for call in (
+        lambda: ilqg_rs.kl_divergence(other, good, model),
+        lambda: ilqg_rs.kl_divergence(good, other, model),
+        lambda: ilqg_rs.state_marginals(model, other),
+        lambda: ilqg_rs.backward(model, other, 1.0),
+        lambda: ilqg_rs.solve_eta(model, other, 1.0),
+    ):
         with pytest.raises(ValueError):
             call()
 
@@ -327,23 +289,22 @@ def test_kl_and_marginals_with_a_fixed_start_and_noise_free_dynamics():
     """x0_cov = 0 and dyn_cov = 0 (PSD, singular): only the action noise spreads the states."""
     rng = np.random.default_rng(61)
     base = random_model(rng)
-    model = ilqg_rs.LocalModel(base.F, base.f, np.zeros((T, n, n)), base.cost_zz, base.cost_z, base.final_xx,
-                               base.final_x, base.x0_mean, np.zeros((n, n)))
+    model = ilqg_rs.LocalModel(
+        base.F,
+        base.f,
+        np.zeros((T, n, n)),
+        base.cost_zz,
+        base.cost_z,
+        base.final_xx,
+        base.final_x,
+        base.x0_mean,
+        np.zeros((n, n)),
+    )
     old = random_controller(rng)
     new = random_controller(rng, base=old)
-    rs = np.random.default_rng(62)
-    N = N_MC
-    X = np.zeros((N, T + 1, n))
-    X[:, 0] = model.x0_mean
-    total = np.zeros(N)
-    for t in range(T):
-        U = X[:, t] @ new.K[t].T + new.k[t] + rs.standard_normal((N, m)) @ np.linalg.cholesky(new.cov[t]).T
-        total += gaussian_logpdf(U, X[:, t] @ new.K[t].T + new.k[t], new.cov[t])
-        total -= gaussian_logpdf(U, X[:, t] @ old.K[t].T + old.k[t], old.cov[t])
-        X[:, t + 1] = np.hstack([X[:, t], U]) @ model.F[t].T + model.f[t]
     kl = ilqg_rs.kl_divergence(new, old, model)
-    se = total.std() / np.sqrt(N)
-    assert abs(kl - total.mean()) <= 4 * se
+    est, se = monte_carlo_kl(np.random.default_rng(62), model, new, old, N_MC)
+    assert abs(kl - est) <= 4 * se
     means, covs = ilqg_rs.state_marginals(model, new)
     ref_means, ref_covs = exact_marginals(model, new)
     np.testing.assert_allclose(means, ref_means, rtol=1e-10, atol=1e-12)

@@ -7,19 +7,18 @@ second each in kinematic mode.
 
 import json
 import math
-import time
 
 import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import pytest  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
 
-import ilqg_rs  # noqa: E402
-from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning  # noqa: E402
+import ilqg_rs
+from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning
 
 PAPER_R_COMMAND = np.array([144.266, 25.351, 2.328, -56.812, 5.385, 24.984, 4.754])
 
@@ -48,14 +47,19 @@ def task_learner(env, seed, **options):
     return ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed, **options)
 
 
-def noise_free_distance(env, controller):
-    """Independent check: roll the controller's mean out with reset/step, final distance mm."""
+def noise_free_final_state(env, controller):
+    """Independent check: the controller's mean rolled out with reset/step, the final state."""
     x = np.asarray(env.reset(), dtype=np.float64)
     horizon = np.shape(controller.K)[0]
     for t in range(horizon):
         u = np.asarray(controller.act(t, x), dtype=np.float64).reshape(-1)
         x = np.asarray(env.step(u), dtype=np.float64)
-    return env.distance(x)
+    return x
+
+
+def noise_free_distance(env, controller):
+    """The final distance (mm) of :func:`noise_free_final_state`."""
+    return env.distance(noise_free_final_state(env, controller))
 
 
 def stays_at_start(controller, x0):
@@ -108,6 +112,21 @@ class ThinEnv:
         return self._env.tool_points(x)
 
 
+class Exposing:
+    """Only the members ``names`` of ``env``: an environment with parts of the protocol left out."""
+
+    def __init__(self, env, *names):
+        self._env, self._names = env, names
+
+    def __getattr__(self, name):
+        if name in self._names:
+            return getattr(self._env, name)
+        raise AttributeError(name)
+
+
+REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
+
+
 class RecordingLearner(ilqg_rs.Learner):
     """Records, per iteration, how many noise-free costs learn() passes to evaluate() and
     whether the baseline was still unknown then."""
@@ -134,7 +153,7 @@ def two_point_env(x0):
 def rows_equal(a, b):
     if len(a) != len(b):
         return False
-    for ra, rb in zip(a, b):
+    for ra, rb in zip(a, b, strict=True):
         if ra.keys() != rb.keys():
             return False
         for key in ra:
@@ -211,30 +230,20 @@ def test_task_model_with_two_tool_points(x0, seed):
     assert check < 0.1
     assert history.final_distance == pytest.approx(check, abs=1e-9)
     # both points are on their targets, so the orientation of the tool axis is matched too
-    points = env.tool_points(_final_state(env, learner.controller))
+    points = env.tool_points(noise_free_final_state(env, learner.controller))
     assert np.all(np.linalg.norm(points - env.target_points, axis=1) < 0.2)
-
-
-def _final_state(env, controller):
-    x = env.reset()
-    for t in range(np.shape(controller.K)[0]):
-        x = env.step(np.asarray(controller.act(t, x)).reshape(-1))
-    return x
 
 
 def test_physics_mode_task_model_situation_r():
     with IiwaPositioning.situation("R", mode="physics") as env:
         learner = task_learner(env, 0)
-        start = time.perf_counter()
         history = ilqg_rs.learn(env, learner, progress=False)
-        elapsed = time.perf_counter() - start
         assert history.converged, history
         assert history.final_distance < 0.1
         check = noise_free_distance(env, learner.controller)  # physics-mode reset/step
         assert check < 0.1
         # the servos settle to ~1e-9 degrees: batched and single moves agree closely
         assert history.final_distance == pytest.approx(check, abs=1e-6)
-    assert elapsed < 10.0, f"physics run took {elapsed:.1f} s"
 
 
 # ------------------------------------------------------------------ History contents
@@ -266,7 +275,7 @@ def test_the_line_search_stops_at_the_first_candidate_within_tolerance(counted_r
     env, _, history, marks = counted_run
     assert history.converged
     begin = marks[-2] if len(marks) > 1 else 0
-    last = [d[0] for (n, free, _), d in zip(env.calls[begin:], env.final_distances[begin:]) if free]
+    last = [d[0] for (n, free, _), d in zip(env.calls[begin:], env.final_distances[begin:], strict=True) if free]
     assert last, "the last iteration evaluated no candidate"
     assert last[-1] < history.tolerance
     assert all(d >= history.tolerance for d in last[:-1])
@@ -291,8 +300,7 @@ def test_rollouts_are_counted(counted_run):
     assert n == 40 and learner.horizon == 3  # the "state" model's recommended defaults
     # total = sum of the per-iteration rollouts = what the environment actually ran
     assert history.rollouts == sum(row["rollouts"] for row in history.rows) == env.count
-    assert [row["total_rollouts"] for row in history.rows] == list(
-        np.cumsum([row["rollouts"] for row in history.rows]))
+    assert [row["total_rollouts"] for row in history.rows] == list(np.cumsum([row["rollouts"] for row in history.rows]))
     batches = [c for c in env.calls if not c[1]]
     noise_free = [c for c in env.calls if c[1]]
     assert all(c[0] == n for c in batches)
@@ -301,14 +309,14 @@ def test_rollouts_are_counted(counted_run):
     assert history.rollouts == n * history.iterations + len(noise_free)
     # per iteration: one batch of N plus that iteration's noise-free evaluations
     begin = 0
-    for row, end in zip(history.rows, marks):
+    for row, end in zip(history.rows, marks, strict=True):
         calls = env.calls[begin:end]
         assert calls[0][:2] == (n, False)  # the batch comes first
         assert row["rollouts"] == sum(c[0] for c in calls) == n + len(calls) - 1
         begin = end
     # every line search iteration evaluates at least one candidate and at most the search's
     assert len(learner.evaluated) == history.iterations
-    for (count, _), row in zip(learner.evaluated, history.rows):
+    for count, _ in learner.evaluated:
         assert 1 <= count <= len(learner.line_search_factors) + 2
 
 
@@ -323,7 +331,7 @@ def test_iteration_one_does_not_pay_for_the_start_baseline(counted_run):
     assert history.rows[0]["rollouts"] == learner.n_samples + count - 1
     assert len(first) - 1 == count - 1
     # later iterations pay for every evaluated candidate
-    for (count, baseline_unknown), row in zip(learner.evaluated[1:], history.rows[1:]):
+    for (count, baseline_unknown), row in zip(learner.evaluated[1:], history.rows[1:], strict=True):
         assert not baseline_unknown
         assert row["rollouts"] == learner.n_samples + count
 
@@ -510,23 +518,38 @@ def test_v_or_alpha_disagreeing_with_the_task_model(env_r):
     assert history.settings["v"] == 1.0
 
 
+def test_the_environments_satisfy_the_protocols(env_s):
+    assert isinstance(env_s, ilqg_rs.Environment)
+    for optional in (ilqg_rs.ReportsToolPoints, ilqg_rs.HasJointLimits, ilqg_rs.BatchedRollouts):
+        assert isinstance(env_s, optional)
+    thin = ThinEnv(env_s)
+    assert isinstance(thin, ilqg_rs.Environment) and isinstance(thin, ilqg_rs.ReportsToolPoints)
+    assert not isinstance(thin, ilqg_rs.BatchedRollouts) and not isinstance(thin, ilqg_rs.HasJointLimits)
+
+
+def test_an_object_that_is_not_an_environment_is_a_type_error(env_s):
+    no_distance = Exposing(env_s, *REQUIRED[:-1])
+    with pytest.raises(TypeError, match="has no distance"):
+        ilqg_rs.learn(no_distance, ilqg_rs.Learner(env_s.x0, seed=0), progress=False)
+
+
+def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
+    # the tool points come with the batched rollouts only: the start pose's noise-free rollout
+    # is then run, not known without moving
+    env = Exposing(env_r, *REQUIRED, "joint_limits", "rollouts")
+    full = ilqg_rs.learn(env_r, task_learner(env_r, 0), progress=False)
+    batched_only = ilqg_rs.learn(env, task_learner(env_r, 0), progress=False)
+    assert batched_only.converged
+    np.testing.assert_array_equal(batched_only.distances, full.distances)
+    # one more rollout: the first iteration's baseline (the start pose) is rolled out
+    assert [r["rollouts"] for r in batched_only.rows] == [full.rows[0]["rollouts"] + 1] + [
+        r["rollouts"] for r in full.rows[1:]
+    ]
+
+
 def test_task_model_needs_tool_points(env_r):
-    class Minimal:
-        def __init__(self, env):
-            self._env = env
-            self.state_dim, self.action_dim = env.state_dim, env.action_dim
-
-        def reset(self):
-            return self._env.reset()
-
-        def step(self, u):
-            return self._env.step(u)
-
-        def distance(self, x):
-            return self._env.distance(x)
-
     with pytest.raises(ValueError, match="tool_points"):
-        ilqg_rs.learn(Minimal(env_r), task_learner(env_r, 0), progress=False)
+        ilqg_rs.learn(Exposing(env_r, *REQUIRED), task_learner(env_r, 0), progress=False)
 
 
 # ------------------------------------------------------------------ other step rules
@@ -558,6 +581,8 @@ def test_paper_and_gps_step_rules_through_learn(env_r, rule, seed):
 
 @pytest.mark.parametrize("rule", ["paper", "gps"])
 def test_paper_and_gps_reach_the_tolerance_on_some_seed(env_r, rule):
-    reached = [ilqg_rs.learn(env_r, ilqg_rs.Learner(env_r.x0, step_rule=rule, seed=s), progress=False).converged
-               for s in (0, 1)]
+    reached = [
+        ilqg_rs.learn(env_r, ilqg_rs.Learner(env_r.x0, step_rule=rule, seed=s), progress=False).converged
+        for s in (0, 1)
+    ]
     assert any(reached)

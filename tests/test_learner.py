@@ -67,12 +67,14 @@ def iterate(learner):
 def test_every_step_rule_converges_on_the_kinematic_toy(rule):
     learner = make(rule)
     assert distance(learner.controller) > 1.0
-    for i in range(15):
+    iterations = 0
+    while iterations < 15:
         iterate(learner)
+        iterations += 1
         if distance(learner.controller) < 1e-3:
             break
-    assert distance(learner.controller) < 1e-3, f"{rule}: {distance(learner.controller)} after {i + 1} iterations"
-    assert learner.iteration == i + 1
+    assert distance(learner.controller) < 1e-3, f"{rule}: {distance(learner.controller)} after {iterations} iterations"
+    assert learner.iteration == iterations
 
 
 def test_initial_controller():
@@ -91,8 +93,22 @@ def test_initial_controller():
 # ---------------------------------------------------------------------------------------------
 
 
-FIELDS = ["iteration", "step_rule", "accepted", "epsilon", "next_epsilon", "eta", "kl", "batch_cost",
-          "noise_free_cost", "rollouts", "candidate_epsilons", "candidate_costs", "cost_r2", "message"]
+FIELDS = [
+    "iteration",
+    "step_rule",
+    "accepted",
+    "epsilon",
+    "next_epsilon",
+    "eta",
+    "kl",
+    "batch_cost",
+    "noise_free_cost",
+    "rollouts",
+    "candidate_epsilons",
+    "candidate_costs",
+    "cost_r2",
+    "message",
+]
 
 
 def check_to_dict(update):
@@ -186,7 +202,7 @@ def test_paper_rule_rejects_a_worse_batch():
     assert up2.kl <= 1.1 * expected
     # recomputed from the last accepted batch with the controller that sampled it
     model = ilqg_rs.fit(X1, U1, C1)
-    ref, ref_eta, ref_kl = ilqg_rs.solve_eta(model, c0, expected)
+    ref, _, ref_kl = ilqg_rs.solve_eta(model, c0, expected)
     np.testing.assert_allclose(learner.controller.K, ref.K, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(learner.controller.k, ref.k, rtol=1e-10, atol=1e-10)
     assert up2.kl == pytest.approx(ref_kl, rel=1e-8)
@@ -336,7 +352,7 @@ def test_pickle_and_deepcopy_round_trip_exactly_at_every_phase(rule):
             assert clone.epsilon == learner.epsilon and clone.eta == learner.eta, phase
             assert clone.iteration == learner.iteration and clone.seed == learner.seed, phase
             assert clone.baseline_cost == learner.baseline_cost, phase
-        assert not (learner == make(rule, seed=99))
+        assert learner != make(rule, seed=99)
     if rule == "line_search":
         assert "pending 0" in names and "pending 1" in names
 
@@ -412,8 +428,17 @@ def test_noise_is_standard_normal_and_fresh_on_each_call():
 def test_pickle_a_backward_controller_with_an_ill_conditioned_covariance():
     """x_1 = u, final cost 100 (x_a + x_b)^2: at eta = ETA_MIN, Q_uu = diag-ish(4e10, 1), so the
     covariance has condition number ~2e10 - the situation of joints with no first-order effect."""
-    model = ilqg_rs.LocalModel([[[0, 0, 1, 0], [0, 0, 0, 1]]], [[0, 0]], np.zeros((1, 2, 2)), np.zeros((1, 4, 4)),
-                               np.zeros((1, 4)), 100.0 * np.ones((2, 2)), [0, 0], [0, 0], np.zeros((2, 2)))
+    model = ilqg_rs.LocalModel(
+        [[[0, 0, 1, 0], [0, 0, 0, 1]]],
+        [[0, 0]],
+        np.zeros((1, 2, 2)),
+        np.zeros((1, 4, 4)),
+        np.zeros((1, 4)),
+        100.0 * np.ones((2, 2)),
+        [0, 0],
+        [0, 0],
+        np.zeros((2, 2)),
+    )
     prev = ilqg_rs.LinearGaussian(np.zeros((1, 2, 2)), np.zeros((1, 2)), [np.eye(2)])
     ctrl = ilqg_rs.backward(model, prev, ilqg_rs.ETA_MIN)
     assert np.linalg.cond(ctrl.cov[0]) > 1e9

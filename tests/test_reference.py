@@ -11,11 +11,15 @@ whether or not ``ilqg_rs._core`` has been built.
 """
 
 import importlib.util
+import itertools
 import pathlib
 import sys
 
 import numpy as np
 import pytest
+
+import conftest
+from conftest import kinematic_problem, monte_carlo_kl, spd
 
 _PATH = pathlib.Path(__file__).resolve().parent.parent / "python" / "ilqg_rs" / "reference.py"
 
@@ -39,16 +43,8 @@ ref = _load_reference()
 # ----------------------------------------------------------------------------------------
 
 
-def random_spd(rng, k, scale=1.0, floor=0.1):
-    A = rng.standard_normal((k, k))
-    return scale * (A @ A.T / k + floor * np.eye(k))
-
-
-def random_controller(rng, T, n, m, gain=0.3, cov_scale=1.0):
-    K = gain * rng.standard_normal((T, m, n))
-    k = rng.standard_normal((T, m))
-    cov = np.stack([random_spd(rng, m, cov_scale) for _ in range(T)])
-    return ref.RefLinearGaussian(K, k, cov)
+def random_controller(rng, T, n, m, **options):
+    return ref.RefLinearGaussian(*conftest.random_controller(rng, T, n, m, **options))
 
 
 class LQRProblem:
@@ -60,11 +56,11 @@ class LQRProblem:
         self.A = np.eye(n) + 0.3 * rng.standard_normal((T, n, n))
         self.B = rng.standard_normal((T, n, m))
         self.c = rng.standard_normal((T, n))
-        self.Q = np.stack([random_spd(rng, n) for _ in range(T)])
+        self.Q = np.stack([spd(rng, n, 0.1) for _ in range(T)])
         self.q = rng.standard_normal((T, n))
-        self.R = np.stack([random_spd(rng, m, floor=0.5) for _ in range(T)])
+        self.R = np.stack([spd(rng, m, 0.5) for _ in range(T)])
         self.r = rng.standard_normal((T, m))
-        self.Qf = random_spd(rng, n)
+        self.Qf = spd(rng, n, 0.1)
         self.qf = rng.standard_normal(n)
 
     def model(self, x0_mean=None):
@@ -74,36 +70,41 @@ class LQRProblem:
         cost_zz[:, :n, :n] = self.Q
         cost_zz[:, n:, n:] = self.R
         return ref.RefLocalModel(
-            F=np.concatenate([self.A, self.B], axis=2), f=self.c,
-            dyn_cov=np.zeros((T, n, n)), cost_zz=cost_zz,
+            F=np.concatenate([self.A, self.B], axis=2),
+            f=self.c,
+            dyn_cov=np.zeros((T, n, n)),
+            cost_zz=cost_zz,
             cost_z=np.concatenate([self.q, self.r], axis=1),
-            final_xx=self.Qf, final_x=self.qf,
-            x0_mean=np.zeros(n) if x0_mean is None else x0_mean, x0_cov=np.zeros((n, n)))
+            final_xx=self.Qf,
+            final_x=self.qf,
+            x0_mean=np.zeros(n) if x0_mean is None else x0_mean,
+            x0_cov=np.zeros((n, n)),
+        )
 
     def riccati(self, R=None, r=None):
         """Textbook discrete Riccati recursion for V(x) = 1/2 x'P x + p'x.
 
         P_t = Q + A'P A - A'P B (R + B'P B)^-1 B'P A,
         u_t = -(R + B'P B)^-1 (B'P A x + B'(P c + p) + r).
-        Returns gains L (T,m,n), offsets l (T,m), H_uu^-1 (T,m,m)."""
+        Returns gains K (T,m,n), offsets k (T,m), H_uu^-1 (T,m,m)."""
         R = self.R if R is None else R
         r = self.r if r is None else r
         T, n, m = self.T, self.n, self.m
         P, p = self.Qf.copy(), self.qf.copy()
-        L = np.zeros((T, m, n))
-        l = np.zeros((T, m))
+        K = np.zeros((T, m, n))
+        k = np.zeros((T, m))
         Hinv = np.zeros((T, m, m))
         for t in reversed(range(T)):
             A, B, c = self.A[t], self.B[t], self.c[t]
             H = R[t] + B.T @ P @ B
             Hi = np.linalg.inv(H)
-            L[t] = -Hi @ B.T @ P @ A
-            l[t] = -Hi @ (B.T @ (P @ c + p) + r[t])
+            K[t] = -Hi @ B.T @ P @ A
+            k[t] = -Hi @ (B.T @ (P @ c + p) + r[t])
             Hinv[t] = Hi
             P_new = self.Q[t] + A.T @ P @ A - A.T @ P @ B @ Hi @ B.T @ P @ A
-            p_new = self.q[t] + A.T @ (P @ c + p) + A.T @ P @ B @ l[t]
+            p_new = self.q[t] + A.T @ (P @ c + p) + A.T @ P @ B @ k[t]
             P, p = 0.5 * (P_new + P_new.T), p_new
-        return L, l, Hinv
+        return K, k, Hinv
 
     def open_loop_optimum(self, x0, R=None, r=None):
         """Minimise the total cost over the stacked actions U = (u_0..u_{T-1}) as one dense
@@ -117,7 +118,7 @@ class LQRProblem:
         g = np.zeros(T * m)
         for t in range(T):
             E = np.zeros((m, T * m))
-            E[:, t * m:(t + 1) * m] = np.eye(m)
+            E[:, t * m : (t + 1) * m] = np.eye(m)
             H += Xm.T @ self.Q[t] @ Xm + E.T @ R[t] @ E
             g += Xm.T @ (self.Q[t] @ xv + self.q[t]) + E.T @ r[t]
             Xm = self.A[t] @ Xm + self.B[t] @ E
@@ -148,14 +149,13 @@ def test_backward_tiny_eta_is_lqr(T, n, m):
     prev = random_controller(rng, T, n, m)
     eta = 1e-9
     new = ref.backward(lqr.model(), prev, eta)
-    L, l, Hinv = lqr.riccati()
+    K, k, Hinv = lqr.riccati()
     # the old controller enters with weight eta relative to the cost
-    np.testing.assert_allclose(new.K, L, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(new.k, l, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(new.K, K, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(new.k, k, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(new.cov / eta, Hinv, rtol=1e-6, atol=1e-7)
     for x0 in rng.standard_normal((3, n)):
-        np.testing.assert_allclose(lqr.mean_rollout(new, x0), lqr.open_loop_optimum(x0),
-                                   rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(lqr.mean_rollout(new, x0), lqr.open_loop_optimum(x0), rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("eta", [0.05, 1.0, 30.0])
@@ -174,21 +174,22 @@ def test_backward_any_eta_is_lqr_with_prior_on_u(eta):
     scaled.Qf, scaled.qf = lqr.Qf / eta, lqr.qf / eta
     R_eff = lqr.R / eta + P
     r_eff = lqr.r / eta - np.einsum("tij,tj->ti", P, prev.k)
-    L, l, Hinv = scaled.riccati(R=R_eff, r=r_eff)
+    K, k, Hinv = scaled.riccati(R=R_eff, r=r_eff)
     new = ref.backward(lqr.model(), prev, eta)
-    np.testing.assert_allclose(new.K, L, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(new.k, l, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(new.K, K, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(new.k, k, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(new.cov, Hinv, rtol=1e-9, atol=1e-12)
     x0 = rng.standard_normal(n)
-    np.testing.assert_allclose(scaled.mean_rollout(new, x0),
-                               scaled.open_loop_optimum(x0, R=R_eff, r=r_eff),
-                               rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(
+        scaled.mean_rollout(new, x0), scaled.open_loop_optimum(x0, R=R_eff, r=r_eff), rtol=1e-8, atol=1e-9
+    )
 
 
 def test_backward_matches_crocoddyl_ddp():
-    """Third-party check (optional): crocoddyl's DDP backward pass on the same surrogate LQR
-    (K_old = 0, so the prior only adds P to R and -P k_old to r) gives the same feedback."""
-    crocoddyl = pytest.importorskip("crocoddyl")
+    """Third-party check: crocoddyl's DDP backward pass on the same surrogate LQR (K_old = 0,
+    so the prior only adds P to R and -P k_old to r) gives the same feedback."""
+    import crocoddyl  # in the test extra
+
     rng = np.random.default_rng(8)
     T, n, m, eta = 6, 4, 3, 0.5
     lqr = LQRProblem(rng, T, n, m)
@@ -197,13 +198,23 @@ def test_backward_matches_crocoddyl_ddp():
     prev = ref.RefLinearGaussian(np.zeros_like(prev.K), prev.k, prev.cov)
     new = ref.backward(lqr.model(), prev, eta)
     P = np.linalg.inv(prev.cov)
-    nodes = [crocoddyl.ActionModelLQR(
-        lqr.A[t], lqr.B[t], lqr.Q[t] / eta, lqr.R[t] / eta + P[t], np.zeros((n, m)),
-        lqr.c[t], lqr.q[t] / eta, lqr.r[t] / eta - P[t] @ prev.k[t]) for t in range(T)]
+    nodes = [
+        crocoddyl.ActionModelLQR(
+            lqr.A[t],
+            lqr.B[t],
+            lqr.Q[t] / eta,
+            lqr.R[t] / eta + P[t],
+            np.zeros((n, m)),
+            lqr.c[t],
+            lqr.q[t] / eta,
+            lqr.r[t] / eta - P[t] @ prev.k[t],
+        )
+        for t in range(T)
+    ]
     # the terminal node only contributes its state cost
     terminal = crocoddyl.ActionModelLQR(
-        np.eye(n), np.zeros((n, m)), lqr.Qf / eta, np.eye(m), np.zeros((n, m)),
-        np.zeros(n), lqr.qf / eta, np.zeros(m))
+        np.eye(n), np.zeros((n, m)), lqr.Qf / eta, np.eye(m), np.zeros((n, m)), np.zeros(n), lqr.qf / eta, np.zeros(m)
+    )
     x0 = rng.standard_normal(n)
     problem = crocoddyl.ShootingProblem(x0, nodes, terminal)
     solver = crocoddyl.SolverDDP(problem)
@@ -216,10 +227,8 @@ def test_backward_matches_crocoddyl_ddp():
         Kc, kc = np.asarray(solver.K[t]), np.asarray(solver.k[t])
         np.testing.assert_allclose(new.K[t], -Kc, rtol=1e-7, atol=1e-9)
         x = rng.standard_normal(n)  # u = us - k - K (x - xs)
-        np.testing.assert_allclose(new.K[t] @ x + new.k[t], us[t] - kc - Kc @ (x - xs[t]),
-                                   rtol=1e-7, atol=1e-8)
-        np.testing.assert_allclose(new.cov[t], np.linalg.inv(np.asarray(solver.Quu[t])),
-                                   rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(new.K[t] @ x + new.k[t], us[t] - kc - Kc @ (x - xs[t]), rtol=1e-7, atol=1e-8)
+        np.testing.assert_allclose(new.cov[t], np.linalg.inv(np.asarray(solver.Quu[t])), rtol=1e-7, atol=1e-10)
 
 
 def test_backward_huge_eta_returns_prev():
@@ -263,8 +272,17 @@ def test_backward_ill_conditioned_psd_cost_stays_pd(T):
     cost_zz[1:, :n, :n] = H
     cost_z[1:, :n] = -H @ target
     F = np.tile(np.hstack([np.zeros((n, n)), np.eye(n)]), (T, 1, 1))
-    model = ref.RefLocalModel(F, np.zeros((T, n)), np.tile(1e-4 * np.eye(n), (T, 1, 1)),
-                              cost_zz, cost_z, H, -H @ target, np.zeros(n), np.zeros((n, n)))
+    model = ref.RefLocalModel(
+        F,
+        np.zeros((T, n)),
+        np.tile(1e-4 * np.eye(n), (T, 1, 1)),
+        cost_zz,
+        cost_z,
+        H,
+        -H @ target,
+        np.zeros(n),
+        np.zeros((n, n)),
+    )
     prev = ref.RefLinearGaussian(np.zeros((T, m, n)), np.zeros((T, m)), np.tile(np.eye(m), (T, 1, 1)))
     for eta in (1e-8, 1e-6, 1e-3):
         new = ref.backward(model, prev, eta)
@@ -279,17 +297,8 @@ def test_backward_fitted_kinematic_model_pd_at_eta_min(T):
     # the same property on a fitted model (PSD-projected Hessians with exact-zero eigenvalues,
     # fitted dynamics): Q_uu >= P stays PD down to ETA_MIN, and the gains stay accurate enough
     # that the KL is a smooth function of eta (1/eta scaling of the cost-driven part)
-    rng = np.random.default_rng(18 + T)
-    N, n = 40, 7
-    x0 = rng.uniform(-30, 30, n)
-    target = x0 + rng.uniform(-10, 10, n)
-    J = 10.0 * rng.standard_normal((3, n))
-    X = np.zeros((N, T + 1, n))
-    X[:, 0] = x0
-    U = x0 + rng.standard_normal((N, T, n))
-    X[:, 1:] = U + 0.01 * rng.standard_normal((N, T, n))
-    dd = (X - target) @ J.T
-    costs = np.sum(dd * dd, axis=2) + 1e-3 * rng.standard_normal((N, T + 1))
+    n = 7
+    X, U, costs, x0 = kinematic_problem(T, seed=18 + T, n=n)
     model = ref.fit(X, U, costs)
     prev = ref.RefLinearGaussian(np.zeros((T, n, n)), np.tile(x0, (T, 1)), np.tile(np.eye(n), (T, 1, 1)))
     kls = []
@@ -354,7 +363,7 @@ def test_fit_recovers_exact_dynamics_and_state_cost(N, n, m, psd, ridge):
     rng = np.random.default_rng(N + n)
     T = 4
     X, U, A, B, c = exact_samples(rng, N, T, n, m)
-    Hs = [random_spd(rng, n) if psd else rng.standard_normal((n, n)) for _ in range(T + 1)]
+    Hs = [spd(rng, n, 0.1) if psd else rng.standard_normal((n, n)) for _ in range(T + 1)]
     Hs = [0.5 * (H + H.T) for H in Hs]
     gs = rng.standard_normal((T + 1, n))
     costs = np.stack([quadratic(X[:, t], Hs[t], gs[t], 3.0 * t) for t in range(T + 1)], axis=1)
@@ -424,7 +433,7 @@ def test_fit_drops_zero_variance_directions():
     X = rng.standard_normal((N, T + 1, n))
     X[:, 1, 2] = 5.0  # x_1[2] constant: its curvature is not identifiable
     U = rng.standard_normal((N, T, m))
-    H = random_spd(rng, n)
+    H = spd(rng, n, 0.1)
     g = rng.standard_normal(n)
     costs = np.zeros((N, T + 1))
     costs[:, 1] = quadratic(X[:, 1], H, g, 1.0)
@@ -463,8 +472,8 @@ def test_quad_fit_gcv_regularises_underdetermined_fit():
     rng = np.random.default_rng(14)
     N, d = 40, 14
     X = rng.standard_normal((1, N, d))
-    c = np.sum(X ** 2, axis=2) + 0.1 * rng.standard_normal((1, N))
-    H, g, xbar, r2, rmse = ref.quad_fit(X, c, "gcv")
+    c = np.sum(X**2, axis=2) + 0.1 * rng.standard_normal((1, N))
+    H, g, _, r2, rmse = ref.quad_fit(X, c, "gcv")
     assert np.all(np.isfinite(H)) and np.all(np.isfinite(g))
     assert 0.0 <= r2[0] <= 1.0 and rmse[0] > 0.0
 
@@ -496,39 +505,8 @@ def test_fit_rejects_bad_input():
 # ----------------------------------------------------------------------------------------
 
 
-def random_model(rng, T, n, m, x0_spread=0.5, noise=0.1):
-    d = n + m
-    F = np.concatenate([np.eye(n) + 0.2 * rng.standard_normal((T, n, n)),
-                        0.5 * rng.standard_normal((T, n, m))], axis=2)
-    dyn_cov = np.stack([noise * random_spd(rng, n) for _ in range(T)])
-    cost_zz = np.stack([random_spd(rng, d) for _ in range(T)])
-    x0c = rng.standard_normal((n, n)) * x0_spread
-    return ref.RefLocalModel(
-        F=F, f=rng.standard_normal((T, n)), dyn_cov=dyn_cov, cost_zz=cost_zz,
-        cost_z=rng.standard_normal((T, d)), final_xx=random_spd(rng, n),
-        final_x=rng.standard_normal(n), x0_mean=rng.standard_normal(n), x0_cov=x0c @ x0c.T)
-
-
-def log_gauss(u, mean, cov):
-    """log N(u; mean, cov) for rows u (M, m), mean (M, m)."""
-    L = np.linalg.cholesky(cov)
-    y = np.linalg.solve(L, (u - mean).T)
-    return (-0.5 * np.sum(y ** 2, axis=0) - np.sum(np.log(np.diag(L)))
-            - 0.5 * cov.shape[0] * np.log(2 * np.pi))
-
-
-def monte_carlo_kl(rng, new, prev, model, M):
-    T, n = model.T, model.n
-    m = model.m
-    x = rng.multivariate_normal(model.x0_mean, model.x0_cov, size=M, method="eigh")
-    total = np.zeros(M)
-    for t in range(T):
-        u = new.act(t, x, rng.standard_normal((M, m)))
-        total += log_gauss(u, x @ new.K[t].T + new.k[t], new.cov[t])
-        total -= log_gauss(u, x @ prev.K[t].T + prev.k[t], prev.cov[t])
-        w = rng.multivariate_normal(np.zeros(n), model.dyn_cov[t], size=M, method="eigh")
-        x = np.concatenate([x, u], axis=1) @ model.F[t].T + model.f[t] + w
-    return total.mean(), total.std(ddof=1) / np.sqrt(M)
+def random_model(rng, T, n, m, **options):
+    return ref.RefLocalModel(**conftest.random_model(rng, T, n, m, **options))
 
 
 @pytest.mark.parametrize("T,n,m,seed", [(1, 2, 2, 0), (4, 3, 2, 1), (8, 4, 3, 2)])
@@ -538,7 +516,7 @@ def test_kl_matches_monte_carlo(T, n, m, seed):
     prev = random_controller(rng, T, n, m)
     new = random_controller(rng, T, n, m, cov_scale=0.7)
     kl = ref.kl_divergence(new, prev, model)
-    est, se = monte_carlo_kl(rng, new, prev, model, M=40000)
+    est, se = monte_carlo_kl(rng, model, new, prev, 40000)
     assert kl > 0
     assert abs(est - kl) < 4 * se, (kl, est, se)
 
@@ -550,7 +528,7 @@ def test_kl_matches_monte_carlo_for_backward_controller():
     prev = random_controller(rng, T, n, m)
     new = ref.backward(model, prev, 2.0)
     kl = ref.kl_divergence(new, prev, model)
-    est, se = monte_carlo_kl(rng, new, prev, model, M=40000)
+    est, se = monte_carlo_kl(rng, model, new, prev, 40000)
     assert abs(est - kl) < 4 * se, (kl, est, se)
 
 
@@ -612,9 +590,8 @@ def test_solve_eta_kl_decreases_with_eta():
     rng = np.random.default_rng(401)
     X, U, costs, prev = sampled_problem(rng)
     model = ref.fit(X, U, costs)
-    kls = [ref.kl_divergence(ref.backward(model, prev, eta), prev, model)
-           for eta in np.logspace(-2, 6, 9)]
-    assert all(a >= b for a, b in zip(kls, kls[1:]))
+    kls = [ref.kl_divergence(ref.backward(model, prev, eta), prev, model) for eta in np.logspace(-2, 6, 9)]
+    assert all(a >= b for a, b in itertools.pairwise(kls))
 
 
 def _fails(model, prev, eta):
@@ -632,8 +609,9 @@ def concave_model(rng, T, n, m, curvature):
     cost_zz[:, n:, n:] = -curvature * np.eye(m)
     cost_zz[:, :n, n:] = 0.0
     cost_zz[:, n:, :n] = 0.0
-    return ref.RefLocalModel(base.F, base.f, base.dyn_cov, cost_zz, base.cost_z,
-                             base.final_xx, base.final_x, base.x0_mean, base.x0_cov)
+    return ref.RefLocalModel(
+        base.F, base.f, base.dyn_cov, cost_zz, base.cost_z, base.final_xx, base.final_x, base.x0_mean, base.x0_cov
+    )
 
 
 def test_solve_eta_stops_at_pd_boundary():
@@ -642,12 +620,12 @@ def test_solve_eta_stops_at_pd_boundary():
     model = concave_model(rng, T, n, m, curvature=5.0)
     prev = random_controller(rng, T, n, m)
     assert _fails(model, prev, 1.0)
-    new, eta, kl = ref.solve_eta(model, prev, 1e8)
+    _, eta, kl = ref.solve_eta(model, prev, 1e8)
     assert kl <= 1.1e8
     assert not _fails(model, prev, eta)
     assert _fails(model, prev, eta / 1.02)
     # a small epsilon is still met exactly, above the boundary
-    new, eta2, kl2 = ref.solve_eta(model, prev, 0.05)
+    _, eta2, kl2 = ref.solve_eta(model, prev, 0.05)
     assert eta2 > eta and abs(kl2 - 0.05) <= 0.005
 
 

@@ -1,6 +1,6 @@
 """ilqg_rs.fit: dynamics and quadratic cost regressions on exact and noisy synthetic data.
 
-Layout (core_spec.md): the "state" cost model fits c_t as a quadratic in x_t for t = 1..T;
+Layout of the fitted model: the "state" cost model fits c_t as a quadratic in x_t for t = 1..T;
 t = 1..T-1 go to stage t's x block (cost_zz[t][:n, :n], cost_z[t][:n], action blocks 0),
 t = T goes to final_xx/final_x, stage 0 is 0. "state_action" fits c_{t+1} as a quadratic in
 z_t = [x_t; u_t] into stage t, final cost 0. The linear terms are absolute:
@@ -11,11 +11,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-
-
-def spd(rng, k, floor=0.5):
-    a = rng.standard_normal((k, k))
-    return a @ a.T / k + floor * np.eye(k)
+from conftest import spd
 
 
 def symmetric(rng, k):
@@ -169,9 +165,9 @@ def test_state_cost_fit_recovers_an_exact_quadratic_layout(N):
 
 
 def spec_quad_fit(x, c, lam):
-    """core_spec.md's quad_fit with a fixed ridge, written out in NumPy: whiten, quadratic
+    """The core's quadratic cost fit with a fixed ridge, written out in NumPy: whiten, quadratic
     features, centred ridge regression, back to x coordinates. Returns (H, g, xbar)."""
-    N, d = x.shape
+    N, _ = x.shape
     xbar = x.mean(axis=0)
     xc = x - xbar
     w, V = np.linalg.eigh(xc.T @ xc / N)
@@ -203,8 +199,10 @@ def test_state_cost_fit_with_the_default_ridge_follows_the_spec():
     hessians = [None] + [indefinite(rng, n) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(21, N, T, n, m, hessians)
     model = ilqg_rs.fit(X, U, costs, psd=False)  # ridge = 1e-6 in whitened coordinates
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         H, g, xbar = spec_quad_fit(X[:, t], costs[:, t], 1e-6)
         assert_close(H_fit, H, 1e-7)
         assert_close(lin_fit, g - H @ xbar, 1e-7)
@@ -223,8 +221,10 @@ def test_psd_projection_is_the_nearest_psd_matrix():
     hessians = [None] + [indefinite(rng, n) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(31, N, T, n, m, hessians)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=True)
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         H_psd = nearest_psd(hessians[t])
         assert_close(H_fit, H_psd, 1e-7)
         assert np.linalg.eigvalsh(H_fit).min() > -1e-9
@@ -233,7 +233,7 @@ def test_psd_projection_is_the_nearest_psd_matrix():
         g = b[t] + hessians[t] @ xbar
         assert_close(lin_fit, g - H_psd @ xbar, 1e-6)
     # a PSD Hessian is left as it is
-    pos = [None] + [spd(rng, n) for _ in range(T)]
+    pos = [None] + [spd(rng, n, 0.5) for _ in range(T)]
     X, U, costs, b = exact_state_cost_batch(32, N, T, n, m, pos)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=True)
     assert_close(model.final_xx, pos[T], 1e-7)
@@ -254,7 +254,7 @@ def test_psd_projection_differs_from_unprojected_fit():
 def test_cost_r2_is_below_one_on_noisy_costs():
     n, m, T, N = 3, 2, 2, 200
     rng = np.random.default_rng(50)
-    hessians = [None] + [spd(rng, n) for _ in range(T)]
+    hessians = [None] + [spd(rng, n, 0.5) for _ in range(T)]
     X, U, costs, _ = exact_state_cost_batch(51, N, T, n, m, hessians)
     clean = ilqg_rs.fit(X, U, costs)
     assert np.all(clean.cost_r2 > 1 - 1e-9)
@@ -316,7 +316,7 @@ def test_fixed_start_state_is_handled():
     X[:, 0] = x0
     for t in range(T):
         X[:, t + 1] = X[:, t] @ A[t].T + U[:, t] @ B[t].T + c[t]
-    H = spd(rng, n)
+    H = spd(rng, n, 0.5)
     costs = np.zeros((N, T + 1))
     for t in range(T + 1):
         costs[:, t] = quad(X[:, t], H, np.zeros(n), 0.0)
@@ -351,8 +351,10 @@ def test_a_joint_held_constant_is_dropped_from_the_cost_fit():
         costs[:, t] = quad(X[:, t], H[t], b[t], 0.3)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=False)
     keep = [i for i in range(n) if i != held]
-    for t, (H_fit, lin_fit) in {1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
-                                T: (model.final_xx, model.final_x)}.items():
+    for t, (H_fit, lin_fit) in {
+        1: (model.cost_zz[1][:n, :n], model.cost_z[1][:n]),
+        T: (model.final_xx, model.final_x),
+    }.items():
         assert np.all(np.isfinite(H_fit)) and np.all(np.isfinite(lin_fit))
         # the held joint's row and column carry nothing
         assert np.max(np.abs(H_fit[held])) < 1e-9 and np.max(np.abs(H_fit[:, held])) < 1e-9
@@ -375,7 +377,7 @@ def test_held_joint_lowers_the_sample_requirement():
     X = random_states(rng, N, T, n)
     X[:, :, 4] = -1.0
     U = rng.standard_normal((N, T, m))
-    H = spd(rng, n)
+    H = spd(rng, n, 0.5)
     costs = np.stack([quad(X[:, t], H, np.zeros(n), 0.0) for t in range(T + 1)], axis=1)
     model = ilqg_rs.fit(X, U, costs, ridge=0.0, psd=False)
     keep = [i for i in range(n) if i != 4]

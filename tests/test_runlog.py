@@ -133,8 +133,16 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(t
     def attempt(server, resume=False):
         # A resumed run finds the arm where the link dropped: return_to_start lets reset()
         # bring it back through the envelope instead of refusing to start.
-        with KstArm("127.0.0.1", server.port, target=target, x0=x0, tcp_offset=R_TCP_OFFSET,
-                    envelope=envelope, return_to_start=resume, **timeouts) as arm:
+        with KstArm(
+            "127.0.0.1",
+            server.port,
+            target=target,
+            x0=x0,
+            tcp_offset=R_TCP_OFFSET,
+            envelope=envelope,
+            return_to_start=resume,
+            **timeouts,
+        ) as arm:
             learner_ = ilqg_rs.Learner(x0, cost_model="task", targets=arm.target_points, seed=1, envelope=envelope)
             return ilqg_rs.learn(arm, learner_, progress=False, log=path)
 
@@ -142,7 +150,7 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(t
         with pytest.raises(ArmConnectionError):
             attempt(server)
         logged = [r for r in RunLog(path).records if r["kind"] == "rollout"]
-        assert 0 < len(logged)
+        assert len(logged) > 0
         moves_before = len(server.moves)
         with pytest.raises(ilqg_rs.arm.ArmStartMismatch):
             attempt(server)  # without return_to_start the client refuses: the arm is not at x0

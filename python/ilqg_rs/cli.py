@@ -17,7 +17,8 @@ import argparse
 import copy
 import sys
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 _COLUMNS = (
     ("iteration", "it", "{:>3d}"),
@@ -34,7 +35,7 @@ _COLUMNS = (
 
 def _header() -> str:
     widths = [len(fmt.format(0 if key != "accepted" else True)) for key, _, fmt in _COLUMNS]
-    return "  ".join(title.rjust(max(w, len(title))) for (_, title, _), w in zip(_COLUMNS, widths))
+    return "  ".join(title.rjust(max(w, len(title))) for (_, title, _), w in zip(_COLUMNS, widths, strict=True))
 
 
 def _line(row: dict[str, Any]) -> str:
@@ -43,6 +44,31 @@ def _line(row: dict[str, Any]) -> str:
         cell = fmt.format(row[key])
         cells.append(cell.rjust(len(title)))
     return "  ".join(cells)
+
+
+def _learn_printing_rows(env: Any, learner: Any, args: argparse.Namespace, **options: Any) -> Any:
+    """``ilqg_rs.learn`` to ``args.tolerance`` in ``args.max_iterations``, printing the header
+    and then one line per iteration."""
+    import ilqg_rs
+
+    print(_header())
+    return ilqg_rs.learn(
+        env,
+        learner,
+        tolerance=args.tolerance,
+        max_iterations=args.max_iterations,
+        progress=False,
+        callback=lambda row: print(_line(row), flush=True),
+        **options,
+    )
+
+
+def _outcome(history: Any, tolerance: float) -> str:
+    reached = "reached" if history.converged else "did not reach"
+    return (
+        f"{reached} {tolerance} mm: final distance {history.final_distance:.4g} mm after "
+        f"{history.iterations} iterations and {history.rollouts} rollouts"
+    )
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -69,22 +95,10 @@ def _demo(args: argparse.Namespace) -> int:
         f"cov_ini = {learner.cov_ini}, epsilon = {learner.epsilon_ini:g}, step rule "
         f"'{learner.step_rule}', seed {learner.seed}"
     )
-    print(_header())
     start = time.perf_counter()
-    history = ilqg_rs.learn(
-        env,
-        learner,
-        tolerance=args.tolerance,
-        max_iterations=args.max_iterations,
-        progress=False,
-        callback=lambda row: print(_line(row), flush=True),
-    )
+    history = _learn_printing_rows(env, learner, args)
     elapsed = time.perf_counter() - start
-    outcome = "reached" if history.converged else "did not reach"
-    print(
-        f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
-        f"{history.iterations} iterations and {history.rollouts} rollouts ({elapsed:.1f} s)"
-    )
+    print(f"{_outcome(history, args.tolerance)} ({elapsed:.1f} s)")
     ax = history.plot(label=f"situation {args.situation}, {args.cost_model} model")
     ax.set_title(f"iiwa positioning, {args.mode} mode: {history.rollouts} rollouts")
     ax.figure.tight_layout()
@@ -107,8 +121,10 @@ def _envelope_table(envelope, x0) -> str:
     for i in range(len(x0)):
         step = "-" if envelope.max_step is None else f"{envelope.max_step[i]:g}"
         away = "-" if envelope.max_distance is None else f"{envelope.max_distance[i]:g}"
-        lines.append(f"{i + 1:>5}  {envelope.low[i]:>10.2f}  {envelope.high[i]:>10.2f}  {step:>8}  {away:>14}"
-                     f"   [{low[i]:.2f}, {high[i]:.2f}]")
+        lines.append(
+            f"{i + 1:>5}  {envelope.low[i]:>10.2f}  {envelope.high[i]:>10.2f}  {step:>8}  {away:>14}"
+            f"   [{low[i]:.2f}, {high[i]:.2f}]"
+        )
     return "\n".join(lines)
 
 
@@ -121,29 +137,48 @@ def _arm(args: argparse.Namespace) -> int:
 
     log = RunLog(args.log)
     resuming = bool(log.records)
-    arm = KstArm(args.host, args.port, target=args.target, tcp_offset=args.tcp_offset,
-                 relative_velocity=args.relative_velocity, reply_timeout=args.reply_timeout,
-                 move_timeout=args.move_timeout, connect=False, return_to_start=resuming,
-                 x0=log.records[0]["learner"]["config"]["x0"] if resuming else None)
+    arm = KstArm(
+        args.host,
+        args.port,
+        target=args.target,
+        tcp_offset=args.tcp_offset,
+        relative_velocity=args.relative_velocity,
+        reply_timeout=args.reply_timeout,
+        move_timeout=args.move_timeout,
+        connect=False,
+        return_to_start=resuming,
+        x0=log.records[0]["learner"]["config"]["x0"] if resuming else None,
+    )
     try:
         arm.connect()  # checks the joints: at the start (or anywhere in the envelope when resuming)
         x0 = np.asarray(arm.x0, dtype=np.float64)
         limits = arm.joint_limits
-        envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + args.margin, limits[:, 1] - args.margin,
-                                          max_step=args.max_step, center=x0, max_distance=args.max_distance)
+        envelope = ilqg_rs.SafetyEnvelope(
+            limits[:, 0] + args.margin,
+            limits[:, 1] - args.margin,
+            max_step=args.max_step,
+            center=x0,
+            max_distance=args.max_distance,
+        )
         arm.envelope = envelope
         options: dict[str, Any] = {"targets": arm.target_points} if args.cost_model == "task" else {}
         learner = ilqg_rs.Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=envelope, **options)
-        print(f"KUKA Sunrise Toolbox server {args.host}:{args.port}; start joints "
-              f"{np.round(x0, 3).tolist()} degrees; target {list(args.target)} mm, "
-              f"start distance {arm.distance(arm.measure()):.2f} mm")
+        print(
+            f"KUKA Sunrise Toolbox server {args.host}:{args.port}; start joints "
+            f"{np.round(x0, 3).tolist()} degrees; target {list(args.target)} mm, "
+            f"start distance {arm.distance(arm.measure()):.2f} mm"
+        )
         if resuming:
-            print(f"resuming the run logged in {args.log} ({sum(r['kind'] == 'update' for r in log.records)} "
-                  "iterations done); the arm first returns to the start through the envelope")
+            print(
+                f"resuming the run logged in {args.log} ({sum(r['kind'] == 'update' for r in log.records)} "
+                "iterations done); the arm first returns to the start through the envelope"
+            )
         print("safety envelope (every command is clipped into it before it is sent):")
         print(_envelope_table(envelope, x0))
-        print(f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples}, "
-              f"cov_ini = {learner.cov_ini} deg^2, epsilon = {learner.epsilon_ini:g}, seed {learner.seed}")
+        print(
+            f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples}, "
+            f"cov_ini = {learner.cov_ini} deg^2, epsilon = {learner.epsilon_ini:g}, seed {learner.seed}"
+        )
         if not resuming:
             # The first batch's first commands, as they would be sent (a copy of the learner
             # draws the same noise without using up the learner's own draws).
@@ -160,18 +195,14 @@ def _arm(args: argparse.Namespace) -> int:
             if answer != "yes":
                 print("not started: nothing was moved")
                 return 1
-        print(_header())
-        history = ilqg_rs.learn(arm, learner, tolerance=args.tolerance, max_iterations=args.max_iterations,
-                                progress=False, log=args.log, callback=lambda row: print(_line(row), flush=True))
+        history = _learn_printing_rows(arm, learner, args, log=args.log)
     except ArmError as error:
         print(f"stopped: {error}", file=sys.stderr)
         print(f"every completed rollout is in {args.log}: rerun the same command to resume", file=sys.stderr)
         return 3
     finally:
         arm.close()
-    outcome = "reached" if history.converged else "did not reach"
-    print(f"{outcome} {args.tolerance} mm: final distance {history.final_distance:.4g} mm after "
-          f"{history.iterations} iterations and {history.rollouts} rollouts; log {args.log}")
+    print(f"{_outcome(history, args.tolerance)}; log {args.log}")
     return 0 if history.converged else 1
 
 

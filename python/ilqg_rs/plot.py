@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 
 def learning_curve(history: Any, ax=None, label: str | None = None, tolerance: bool = True):
@@ -41,7 +42,7 @@ def learning_curves(histories: Iterable[Any], labels: Iterable[str] | None = Non
         _, ax = plt.subplots(figsize=(6, 4))
     histories = list(histories)
     names: list[str | None] = list(labels) if labels is not None else [None] * len(histories)
-    for i, (history, label) in enumerate(zip(histories, names)):
+    for i, (history, label) in enumerate(zip(histories, names, strict=False)):
         learning_curve(history, ax=ax, label=label, tolerance=(i == 0))
     return ax
 
@@ -81,18 +82,19 @@ def success_heatmap(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ilqg_rs.study import summarize
+    from ilqg_rs.tables import summarize
 
     by = (blocks, *rows, columns)
     summary = summarize(frame, by=by, situation=situation)
     block_values = list(summary.index.get_level_values(blocks).unique())
     if axes is None:
-        _, axes = plt.subplots(1, len(block_values), figsize=(3.4 * len(block_values) + 1.2, 3.8),
-                               squeeze=False, constrained_layout=True)
+        _, axes = plt.subplots(
+            1, len(block_values), figsize=(3.4 * len(block_values) + 1.2, 3.8), squeeze=False, constrained_layout=True
+        )
         axes = list(axes[0])
     axes = list(axes)
     image = None
-    for ax, block in zip(axes, block_values):
+    for ax, block in zip(axes, block_values, strict=False):
         part = summary.xs(block, level=blocks)
         rate = part["success_rate"].unstack(columns)
         ok = part["n_converged"].unstack(columns)
@@ -109,7 +111,9 @@ def success_heatmap(
             for i in range(rate.shape[0]):
                 for j in range(rate.shape[1]):
                     if np.isfinite(rate.iat[i, j]):
-                        ax.text(j, i, f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}", ha="center", va="center", fontsize=8)
+                        ax.text(
+                            j, i, f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}", ha="center", va="center", fontsize=8
+                        )
     if image is not None:
         axes[0].figure.colorbar(image, ax=axes, label="success rate", shrink=0.8)
     if situation is not None:
@@ -165,8 +169,11 @@ def parameter_curves(
         raise ValueError(f"parameter: no column {parameter!r}")
     if situation is not None:
         frame = frame[frame["situation"] == situation]
-    varied = [c for c in frame.columns if c not in RESULT_COLUMNS and c not in ("situation", "seed", parameter)
-              and frame[c].map(repr).nunique() > 1]
+    varied = [
+        c
+        for c in frame.columns
+        if c not in RESULT_COLUMNS and c not in ("situation", "seed", parameter) and frame[c].map(repr).nunique() > 1
+    ]
     chosen = {}
     for column in varied:
         if baseline is not None and column in baseline:
@@ -190,8 +197,14 @@ def parameter_curves(
             for curve in curves:
                 ax.semilogy(range(len(curve)), curve, color=colour, alpha=0.25, linewidth=0.8)
         n_ok = int(group["converged"].sum())
-        ax.semilogy(range(curves.shape[1]), np.median(curves, axis=0), color=colour, marker="o", markersize=3,
-                    label=f"{parameter} = {_value_label(value)} ({n_ok}/{len(group)})")
+        ax.semilogy(
+            range(curves.shape[1]),
+            np.median(curves, axis=0),
+            color=colour,
+            marker="o",
+            markersize=3,
+            label=f"{parameter} = {_value_label(value)} ({n_ok}/{len(group)})",
+        )
     if tolerance is not None:
         ax.axhline(tolerance, color="grey", linestyle="--", linewidth=1)
     ax.set_xlabel("iteration")
@@ -217,8 +230,8 @@ def parameter_figure(
     parameters = [p for p in parameters if p in frame]
     n_rows = max(1, math.ceil(len(parameters) / 2))
     fig, axes = plt.subplots(n_rows, 2, figsize=(11, 3.8 * n_rows), squeeze=False, constrained_layout=True)
-    for ax, parameter in zip(axes.flat, parameters):
+    for ax, parameter in zip(axes.flat, parameters, strict=False):  # spare axes are hidden below
         parameter_curves(frame, parameter, situation=situation, baseline=baseline, ax=ax)
-    for ax in list(axes.flat)[len(parameters):]:
+    for ax in list(axes.flat)[len(parameters) :]:
         ax.set_visible(False)
     return fig

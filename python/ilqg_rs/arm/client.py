@@ -1,7 +1,8 @@
 """``KstArm``: our own client for a KUKA LBR iiwa behind the KUKA Sunrise Toolbox server.
 
 The command words and replies are listed (with where they were checked) in
-:mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment (DESIGN §3):
+:mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment
+(:class:`ilqg_rs.Environment`, with ``tool_points`` and ``joint_limits``):
 ``ilqg_rs.learn(arm, learner)`` drives it like the simulated ``IiwaPositioning``.
 
 Units: joint angles in degrees in this API (radians on the wire), positions in mm in the robot's
@@ -26,10 +27,12 @@ closes the socket and raises a typed :class:`ArmError`; no call blocks longer th
 from __future__ import annotations
 
 import collections
+import contextlib
 import math
 import socket
 import time
-from typing import Any, Optional, Sequence, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,7 +115,7 @@ class KstArm:
         *,
         target,
         x0=None,
-        tcp_offset: Union[float, Sequence[float]] = 0.0,
+        tcp_offset: float | Sequence[float] = 0.0,
         tool_points=None,
         target_points=None,
         relative_velocity: float = 0.1,
@@ -131,8 +134,12 @@ class KstArm:
         cache_size: int = 100_000,
         connect: bool = True,
     ):
-        for name, value in (("connect_timeout", connect_timeout), ("reply_timeout", reply_timeout),
-                            ("move_timeout", move_timeout), ("start_tolerance", start_tolerance)):
+        for name, value in (
+            ("connect_timeout", connect_timeout),
+            ("reply_timeout", reply_timeout),
+            ("move_timeout", move_timeout),
+            ("start_tolerance", start_tolerance),
+        ):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
         if not isinstance(reconnect, int) or reconnect < 0:
@@ -157,8 +164,14 @@ class KstArm:
         given_x0 = None if x0 is None else np.array(x0, dtype=np.float64)
         # The kinematic model: forward kinematics only (its own x0 is irrelevant here).
         self.model = IiwaPositioning(
-            target, x0=given_x0, mode="kinematic", tcp_offset=tcp_offset, tool_points=tool_points,
-            target_points=target_points, model_path=model_path)
+            target,
+            x0=given_x0,
+            mode="kinematic",
+            tcp_offset=tcp_offset,
+            tool_points=tool_points,
+            target_points=target_points,
+            model_path=model_path,
+        )
         if self.model.state_dim != _N_JOINTS:
             raise ValueError(f"model_path: the KST protocol drives 7 joints, the model has {self.model.state_dim}")
         self.state_dim = self.action_dim = _N_JOINTS
@@ -170,32 +183,33 @@ class KstArm:
         #: (P, 3) mm, the tool points in the flange frame.
         self.tool_offsets = self.model.tool_offsets.copy()
         self.tcp_offset = self.model.tcp_offset.copy()
-        self.x0: Optional[np.ndarray] = None if given_x0 is None else self.model.x0.copy()
+        self.x0: np.ndarray | None = None if given_x0 is None else self.model.x0.copy()
 
         if envelope is None:
             import ilqg_rs
 
             if not hasattr(ilqg_rs, "SafetyEnvelope"):
                 raise RuntimeError("envelope: ilqg_rs.SafetyEnvelope is not available in this build; pass one")
-            envelope = ilqg_rs.SafetyEnvelope(self.joint_limits[:, 0] + joint_margin,
-                                              self.joint_limits[:, 1] - joint_margin)
+            envelope = ilqg_rs.SafetyEnvelope(
+                self.joint_limits[:, 0] + joint_margin, self.joint_limits[:, 1] - joint_margin
+            )
         if not (callable(getattr(envelope, "apply", None)) and callable(getattr(envelope, "contains", None))):
             raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
         self.envelope = envelope
 
-        self._sock: Optional[socket.socket] = None
-        self._reader: Optional[LineReader] = None
-        self._failed: Optional[BaseException] = None  # the error that closed the link
+        self._sock: socket.socket | None = None
+        self._reader: LineReader | None = None
+        self._failed: BaseException | None = None  # the error that closed the link
         self._reconnects_left = reconnect
-        self._x: Optional[np.ndarray] = None  # last measured joints, degrees
-        self._pose: Optional[tuple[np.ndarray, np.ndarray]] = None  # last reported (pos mm, rot)
-        self._last_target: Optional[np.ndarray] = None  # last joint target sent, degrees (wire value)
+        self._x: np.ndarray | None = None  # last measured joints, degrees
+        self._pose: tuple[np.ndarray, np.ndarray] | None = None  # last reported (pos mm, rot)
+        self._last_target: np.ndarray | None = None  # last joint target sent, degrees (wire value)
         self._cache: collections.OrderedDict[bytes, np.ndarray] = collections.OrderedDict()
         self._cache_size = int(cache_size)
         #: Measured joints of the last ``reset()`` (degrees).
-        self.measured_start: Optional[np.ndarray] = None
+        self.measured_start: np.ndarray | None = None
         #: The last joint command sent, degrees (after the envelope and wire rounding).
-        self.last_command: Optional[np.ndarray] = None
+        self.last_command: np.ndarray | None = None
         #: Moves commanded so far (``reset`` moves included).
         self.moves = 0
         #: Successful reconnections.
@@ -224,12 +238,13 @@ class KstArm:
         if self._sock is not None:
             raise ArmError("connect: already connected")
         deadline = time.monotonic() + self.connect_timeout
-        last_error: Optional[OSError] = None
+        last_error: OSError | None = None
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise ArmConnectionError(
-                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s: {last_error}")
+                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s: {last_error}"
+                )
             try:
                 sock = socket.create_connection((self.host, self.port), timeout=remaining)
                 break
@@ -265,7 +280,8 @@ class KstArm:
             raise ArmStartMismatch(
                 f"the arm reports joints {np.round(joints, 4).tolist()} degrees, {error[worst]:.4g} degrees from "
                 f"{what} {np.round(expected, 4).tolist()} at joint {worst + 1} (tolerance "
-                f"{self.start_tolerance:g}); refusing to move")
+                f"{self.start_tolerance:g}); refusing to move"
+            )
 
     def close(self) -> None:
         """Sends ``end`` (the KST application then stops) and closes the socket. Idempotent."""
@@ -282,13 +298,11 @@ class KstArm:
         except OSError:
             pass
         finally:
-            try:
+            with contextlib.suppress(OSError):
                 sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
             sock.close()
 
-    def __enter__(self) -> "KstArm":
+    def __enter__(self) -> KstArm:
         if self._sock is None and self._failed is None and self._x is None:
             self.connect()
         return self
@@ -299,15 +313,15 @@ class KstArm:
     def __del__(self):
         sock = getattr(self, "_sock", None)
         if sock is not None:
-            try:
+            with contextlib.suppress(OSError):
                 sock.close()
-            except OSError:
-                pass
 
     def __repr__(self) -> str:
         state = "connected" if self.connected else "closed"
-        return (f"KstArm({self.host!r}, {self.port}, target={self.target.tolist()}, "
-                f"x0={None if self.x0 is None else self.x0.tolist()}, {state})")
+        return (
+            f"KstArm({self.host!r}, {self.port}, target={self.target.tolist()}, "
+            f"x0={None if self.x0 is None else self.x0.tolist()}, {state})"
+        )
 
     # ---------------------------------------------------------------- exchanges
 
@@ -328,7 +342,7 @@ class KstArm:
         try:
             sock.settimeout(self.reply_timeout)
             sock.sendall(line.encode("ascii") + b"\n")
-        except socket.timeout:
+        except TimeoutError:
             raise self._fail(ArmTimeout(f"sending {line!r} timed out")) from None
         except OSError as exc:
             raise self._fail(ArmConnectionError(f"connection lost sending {line!r}: {exc}")) from exc
@@ -340,7 +354,7 @@ class KstArm:
         except ArmError as exc:
             raise self._fail(type(exc)(f"{context}: {exc}")) from exc
 
-    def _command_ack(self, line: str, timeout: Optional[float] = None) -> None:
+    def _command_ack(self, line: str, timeout: float | None = None) -> None:
         self._send(line)
         self._expect_ack(line, self.reply_timeout if timeout is None else timeout)
 
@@ -423,8 +437,11 @@ class KstArm:
         Raises:
             ArmStartMismatch: the arm did not arrive within ``start_tolerance`` of ``x0``.
         """
-        if (self._sock is None and isinstance(self._failed, (ArmConnectionError, ArmTimeout))
-                and self._reconnects_left > 0):
+        if (
+            self._sock is None
+            and isinstance(self._failed, (ArmConnectionError, ArmTimeout))
+            and self._reconnects_left > 0
+        ):
             self._reconnects_left -= 1
             self.connect()
             self.reconnections += 1
@@ -499,9 +516,12 @@ class KstArm:
     def _check_near_start(self, x: np.ndarray) -> None:
         error = np.abs(x - self.x0)
         if not np.max(error) <= self.start_tolerance:
-            raise self._fail(ArmStartMismatch(
-                f"reset: the arm stopped at {np.round(x, 4).tolist()} degrees, {np.max(error):.4g} degrees "
-                f"from x0 (tolerance {self.start_tolerance:g})"))
+            raise self._fail(
+                ArmStartMismatch(
+                    f"reset: the arm stopped at {np.round(x, 4).tolist()} degrees, {np.max(error):.4g} degrees "
+                    f"from x0 (tolerance {self.start_tolerance:g})"
+                )
+            )
 
     def _wire_degrees(self, u: np.ndarray) -> np.ndarray:
         return np.degrees(kst.quantize(np.radians(u), self.decimals))
@@ -509,7 +529,7 @@ class KstArm:
     def _wire_radians(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Radians with ``decimals`` decimals for the envelope-approved ``safe`` (degrees), each
         joint rounded to the nearest wire value that keeps the command inside the envelope."""
-        step = 10.0 ** -self.decimals
+        step = 10.0**-self.decimals
         rad = np.radians(safe)
         wire = kst.quantize(rad, self.decimals)
         if self.envelope.contains(np.degrees(wire), x):
@@ -524,8 +544,10 @@ class KstArm:
                     wire[j] = value
                     break
             else:
-                raise _refusal(f"joint {j + 1}: no {self.decimals}-decimal radian value near {safe[j]:.6f} "
-                               "degrees lies inside the envelope")
+                raise _refusal(
+                    f"joint {j + 1}: no {self.decimals}-decimal radian value near {safe[j]:.6f} "
+                    "degrees lies inside the envelope"
+                )
         if not self.envelope.contains(np.degrees(wire), x):
             raise _refusal(f"the rounded command {np.degrees(wire).tolist()} degrees is outside the envelope")
         return wire
@@ -555,7 +577,7 @@ class KstArm:
         self.moves += 1
         return self.measure()
 
-    def _remember(self, joints: np.ndarray, pose: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _remember(self, joints: np.ndarray, pose: tuple[np.ndarray, np.ndarray] | None) -> None:
         if pose is None:
             return
         pos, rot = pose

@@ -49,8 +49,8 @@ only; no code copied):
   in ``KST_1.7_iiwa_universal_noFlange_LTS/``), ``StringManipulationFunctions.java``
   (``jRelVel``: the second ``_`` token is parsed as a double).
 
-DESIGN §6 says joint targets go out with 4 decimals; the public client writes ``%0.5f`` and the
-server parses with ``Double.parseDouble`` (any precision). 4 decimals in radians is up to
+Joint targets need more than 4 decimals: the public client writes ``%0.5f`` and the server
+parses with ``Double.parseDouble`` (any precision), while 4 decimals in radians is up to
 5e-5 rad (0.003°) per joint of rounding, about 0.05 mm per joint at 1 m reach: too coarse for
 0.1 mm. :func:`encode_joint_target` therefore takes ``decimals`` (default 5, as the public
 client).
@@ -65,19 +65,19 @@ from __future__ import annotations
 import math
 import socket
 import time
-from typing import Iterable, Sequence
+from collections.abc import Iterable
 
 import numpy as np
 
 __all__ = [
     "ACK",
+    "DEFAULT_DECIMALS",
+    "DEFAULT_PORT",
     "ArmConnectionError",
     "ArmError",
     "ArmProtocolError",
     "ArmStartMismatch",
     "ArmTimeout",
-    "DEFAULT_DECIMALS",
-    "DEFAULT_PORT",
     "LineReader",
     "abc_to_matrix",
     "encode_joint_target",
@@ -164,7 +164,7 @@ def parse_fields(line: str, count: int, what: str = "reply") -> np.ndarray:
     Raises:
         ArmProtocolError: not ``count`` finite numbers.
     """
-    fields = [f for f in line.strip().split("_")]
+    fields = line.strip().split("_")
     if fields and fields[-1] == "":
         fields.pop()
     try:
@@ -179,11 +179,13 @@ def parse_fields(line: str, count: int, what: str = "reply") -> np.ndarray:
 def abc_to_matrix(a: float, b: float, c: float) -> np.ndarray:
     """KUKA's ``A, B, C`` (radians) as a rotation matrix ``Rz(A) Ry(B) Rx(C)``."""
     ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    return np.array([
-        [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
-        [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
-        [-sb, cb * sc, cb * cc],
-    ])
+    return np.array(
+        [
+            [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
+            [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
+            [-sb, cb * sc, cb * cc],
+        ]
+    )
 
 
 def matrix_to_abc(rot: np.ndarray) -> tuple[float, float, float]:
@@ -241,7 +243,7 @@ class LineReader:
             self._sock.settimeout(remaining)
             try:
                 data = self._sock.recv(self.chunk)
-            except socket.timeout:
+            except TimeoutError:
                 raise ArmTimeout(f"no complete reply within {timeout:g} s (received {bytes(self._buffer)!r})") from None
             except OSError as exc:
                 raise ArmConnectionError(f"connection lost while reading: {exc}") from exc
