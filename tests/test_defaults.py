@@ -1,0 +1,25 @@
+"""The defaults written out in the binding's signatures are the core's constants."""
+
+from __future__ import annotations
+
+import inspect
+
+import ilqg_rs
+
+
+def test_signature_defaults_are_the_papers_v_and_alpha() -> None:
+    assert (ilqg_rs.DEFAULT_V, ilqg_rs.DEFAULT_ALPHA) == (0.1, 1e-7)
+    for function in (ilqg_rs.fit, ilqg_rs.distance_cost, ilqg_rs._core.Learner):
+        parameters = inspect.signature(function).parameters
+        assert parameters["v"].default == ilqg_rs.DEFAULT_V, function
+        assert parameters["alpha"].default == ilqg_rs.DEFAULT_ALPHA, function
+
+
+def test_the_core_decides_the_defaults_of_a_learner() -> None:
+    x0 = [1.0, 2.0, 3.0]
+    state = ilqg_rs.Learner(x0, seed=0)
+    assert state.u0.tolist() == x0 and (state.horizon, state.n_samples) == (3, 40)
+    task = ilqg_rs.Learner(x0, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=0)
+    assert (task.horizon, task.n_samples, task.line_search_factors) == (1, 9, [1.0, 0.25])
+    envelope = ilqg_rs.SafetyEnvelope([-5.0] * 3, [5.0] * 3)
+    assert ilqg_rs.Learner(x0, envelope=envelope, seed=0).bounds.tolist() == [[-5.0, 5.0]] * 3
