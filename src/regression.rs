@@ -108,6 +108,14 @@ pub struct Fit {
     pub cost_r2: Vec<f64>,
     /// RMS residual of each per-step cost fit.
     pub cost_rmse: Vec<f64>,
+    /// The "task" model: the standard deviation of the tool points about the position
+    /// regression, per coordinate, with its degrees of freedom counted (`T` values; empty for
+    /// the other models). Near the target it is the measurement noise of the tool points.
+    pub point_noise: Vec<f64>,
+    /// The standard deviation of the next states about each step's dynamics regression, per
+    /// coordinate, degrees of freedom counted (`T` values): the measurement noise of the state
+    /// and the arm's repeatability, where the dynamics are linear at the scale explored.
+    pub state_noise: Vec<f64>,
 }
 
 /// Fits dynamics and cost on a batch.
@@ -234,10 +242,11 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
     };
     let mut cost_r2 = Vec::with_capacity(horizon);
     let mut cost_rmse = Vec::with_capacity(horizon);
+    let mut point_noise = Vec::with_capacity(horizon);
     for t in 1..=horizon {
         let x = state_matrix(batch, t);
         let y = DMatrix::from_fn(samples, width, |i, j| task.points[(i * (horizon + 1) + t) * width + j]);
-        let (jac, offset, residual_cov) = fit_dynamics_step(&x, &y, ridge)?;
+        let (jac, offset, residual_cov) = fit_dynamics_step(&x, &y, ridge, 0)?;
         let (x_ref, y_ref) = match task.reference {
             Some((rs, rp)) => (
                 DVector::from_column_slice(&rs[t * n..(t + 1) * n]),
@@ -269,8 +278,15 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
         let ss_res = residual_cov.trace() * samples as f64;
         cost_r2.push(if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 1.0 });
         cost_rmse.push((ss_res / (samples * n_points) as f64).sqrt());
+        // Dropped columns have zero coefficients; the intercept is one more parameter.
+        let parameters = 1 + (0..n).filter(|&j| jac.column(j).iter().any(|v| *v != 0.0)).count();
+        let dof = samples.saturating_sub(parameters).max(1);
+        point_noise.push((ss_res / (dof * width) as f64).sqrt());
     }
-    assemble(batch, ridge, costs, cost_r2, cost_rmse)
+    let mut fit = assemble(batch, ridge, costs, cost_r2, cost_rmse)?;
+    check_result("fit", point_noise.iter().copied())?;
+    fit.point_noise = point_noise;
+    Ok(fit)
 }
 
 /// Stage and final cost terms of a model being assembled.
@@ -311,8 +327,14 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
     let mut dyn_matrix = Vec::with_capacity(horizon);
     let mut dyn_offset = Vec::with_capacity(horizon);
     let mut dyn_cov = Vec::with_capacity(horizon);
+    let mut state_noise = Vec::with_capacity(horizon);
     for t in 0..horizon {
-        let (f_mat, f_vec, cov) = fit_dynamics_step(&joint_matrix(batch, t), &state_matrix(batch, t + 1), ridge)?;
+        let (f_mat, f_vec, cov) =
+            fit_dynamics_step(&joint_matrix(batch, t), &state_matrix(batch, t + 1), ridge, batch.state_dim)?;
+        // Dropped columns have zero coefficients; the intercept is one more parameter.
+        let parameters = 1 + (0..f_mat.ncols()).filter(|&j| f_mat.column(j).iter().any(|v| *v != 0.0)).count();
+        let dof = batch.n_samples.saturating_sub(parameters).max(1);
+        state_noise.push((cov.trace() * batch.n_samples as f64 / (dof * batch.state_dim) as f64).sqrt());
         dyn_matrix.push(f_mat);
         dyn_offset.push(f_vec);
         dyn_cov.push(cov);
@@ -329,15 +351,20 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
         x0_mean,
         x0_cov,
     };
-    check_result("fit", model.values().chain(cost_r2.iter().copied()).chain(cost_rmse.iter().copied()))?;
-    Ok(Fit { model, cost_r2, cost_rmse })
+    let quality = cost_r2.iter().chain(&cost_rmse).chain(&state_noise).copied();
+    check_result("fit", model.values().chain(quality))?;
+    Ok(Fit { model, cost_r2, cost_rmse, point_noise: Vec::new(), state_noise })
 }
 
 /// One dynamics regression: `Y ≈ Z F' + 1 f'` by ridge least squares on the centred samples.
 /// Returns `(F (n, n+m), f (n,), residual covariance (n, n))`.
 ///
 /// Columns of `Z` without variance (below `1e-12` of the largest, e.g. a fixed start state) are
-/// dropped: their coefficients are 0. The ridge is diagonal and relative, `ridge diag(Zc'Zc)`
+/// dropped: their coefficients are 0. The first `optional` columns (the state, when `Z = [x; u]`)
+/// are also dropped, least varying first, while the batch has too few samples to determine every
+/// kept column with one degree of freedom to spare: a start state that varies only by its
+/// measurement noise would otherwise take the place of the actions, which the controller
+/// chooses. The ridge is diagonal and relative, `ridge diag(Zc'Zc)`
 /// (a ridge on standardised columns), so it means the same at 1 degree of exploration as at
 /// 1e-4 degree; an absolute ridge would shrink the model as the exploration shrinks.
 ///
@@ -348,6 +375,7 @@ pub fn fit_dynamics_step(
     z: &DMatrix<f64>,
     y: &DMatrix<f64>,
     ridge: f64,
+    optional: usize,
 ) -> Result<(DMatrix<f64>, DVector<f64>, DMatrix<f64>)> {
     let samples = z.nrows();
     let (z_mean, zc) = centre(z);
@@ -356,7 +384,17 @@ pub fn fit_dynamics_step(
     // An overflowing column would be dropped as if constant: refuse it instead.
     check_result("dynamics fit", full_gram.iter().chain(yc.iter()).copied())?;
     let largest = full_gram.diagonal().max();
-    let kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest).collect();
+    let mut kept: Vec<usize> =
+        (0..z.ncols()).filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest).collect();
+    // Optional columns by increasing variance, dropped while `kept + intercept + 1 > samples`.
+    let mut droppable: Vec<usize> = kept.iter().copied().filter(|&j| j < optional).collect();
+    droppable.sort_by(|&a, &b| full_gram[(a, a)].total_cmp(&full_gram[(b, b)]));
+    for j in droppable {
+        if kept.len() + 2 <= samples {
+            break;
+        }
+        kept.retain(|&k| k != j);
+    }
     let zk = DMatrix::from_fn(samples, kept.len(), |i, j| zc[(i, kept[j])]);
     let mut gram = DMatrix::from_fn(kept.len(), kept.len(), |i, j| full_gram[(kept[i], kept[j])]);
     for i in 0..kept.len() {
@@ -628,7 +666,7 @@ mod tests {
         let f_true = gaussian_matrix(&mut rng, n, n + m, 1.0);
         let offset = DVector::from_vec(vec![1.0, -2.0, 0.5]);
         let y = DMatrix::from_fn(samples, n, |i, j| (f_true.row(j) * z.row(i).transpose())[0] + offset[j]);
-        let (f_mat, f_vec, cov) = fit_dynamics_step(&z, &y, 0.0).unwrap();
+        let (f_mat, f_vec, cov) = fit_dynamics_step(&z, &y, 0.0, 0).unwrap();
         assert!((&f_mat - &f_true).amax() < 1e-10);
         assert!((&f_vec - &offset).amax() < 1e-10);
         assert!(cov.amax() < 1e-18);
@@ -640,8 +678,29 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         let z = gaussian_matrix(&mut rng, 8, 2, 1e-4);
         let y = DMatrix::from_fn(8, 1, |i, _| 2.0 * z[(i, 0)] - z[(i, 1)]);
-        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6).unwrap();
+        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 0).unwrap();
         assert!((f_mat[(0, 0)] - 2.0).abs() < 1e-4 && (f_mat[(0, 1)] + 1.0).abs() < 1e-4, "{f_mat}");
+    }
+
+    #[test]
+    fn a_start_that_cannot_be_determined_gives_way_to_the_actions() {
+        // x0 (3 columns, measurement noise only) and u (3 columns), y = 2 u. With 9 samples the
+        // 7 parameters of [x0; u; 1] are determined with samples to spare: x0 stays.
+        let mut rng = StdRng::seed_from_u64(9);
+        let x0 = gaussian_matrix(&mut rng, 9, 3, 1e-3);
+        let u = gaussian_matrix(&mut rng, 9, 3, 1.0);
+        let z = DMatrix::from_fn(9, 6, |i, j| if j < 3 { x0[(i, j)] } else { u[(i, j - 3)] });
+        let y = &u * 2.0;
+        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 3).unwrap();
+        assert!((f_mat.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() < 1e-4, "{f_mat}");
+        // 5 samples: only u and the intercept (4 parameters) can be determined with one to spare.
+        let (z5, y5) = (z.rows(0, 5).into_owned(), y.rows(0, 5).into_owned());
+        let (f_mat, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 3).unwrap();
+        assert_eq!(f_mat.columns(0, 3).amax(), 0.0, "{f_mat}");
+        assert!((f_mat.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() < 1e-4, "{f_mat}");
+        // Without optional columns the same 5 samples give a ridge-shrunk, wrong u part.
+        let (f_all, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 0).unwrap();
+        assert!((f_all.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() > 1e-3, "{f_all}");
     }
 
     #[test]

@@ -37,6 +37,11 @@ ROW_KEYS = {
     "spread",
     "cost_r2",
     "message",
+    "confirmed",
+    "confirmed_distance",
+    "distance_bound",
+    "confirmations",
+    "confirmation",
 }
 
 
@@ -96,6 +101,7 @@ class ThinEnv:
         self._env = env
         self.state_dim = env.state_dim
         self.action_dim = env.action_dim
+        self.exact_measurements = env.exact_measurements
         self.steps = 0
 
     def reset(self):
@@ -468,8 +474,8 @@ def test_learner_start_differs_from_the_environment(env_r):
     env = CountingEnv(env_r)
     with pytest.raises(ValueError, match="x0"):
         ilqg_rs.learn(env, ilqg_rs.Learner(np.zeros(7), seed=0), progress=False)
-    with pytest.raises(ValueError, match="x0"):
-        ilqg_rs.learn(env, ilqg_rs.Learner(env_r.x0 + 1e-3, seed=0), progress=False)
+    with pytest.raises(ValueError, match=r"start_tolerance = 0\.0001"):
+        ilqg_rs.learn(env, ilqg_rs.Learner(env_r.x0 + 1e-3, seed=0), progress=False, start_tolerance=1e-4)
     assert env.count == 0
 
 
@@ -536,7 +542,7 @@ def test_an_object_that_is_not_an_environment_is_a_type_error(env_s):
 def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
     # the tool points come with the batched rollouts only: the start pose's noise-free rollout
     # is then run, not known without moving
-    env = Exposing(env_r, *REQUIRED, "joint_limits", "rollouts")
+    env = Exposing(env_r, *REQUIRED, "joint_limits", "rollouts", "exact_measurements")
     full = ilqg_rs.learn(env_r, task_learner(env_r, 0), progress=False)
     batched_only = ilqg_rs.learn(env, task_learner(env_r, 0), progress=False)
     assert batched_only.converged

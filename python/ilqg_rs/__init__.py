@@ -31,6 +31,7 @@ from ilqg_rs._core import (
 )
 from ilqg_rs.environment import (
     BatchedRollouts,
+    DeclaresExactMeasurements,
     Environment,
     HasJointLimits,
     ReportsToolPoints,
@@ -47,6 +48,7 @@ __all__ = [
     "ETA_MAX",
     "ETA_MIN",
     "BatchedRollouts",
+    "DeclaresExactMeasurements",
     "EnvelopeViolation",
     "Environment",
     "EtaSearchError",

@@ -662,6 +662,14 @@ class Learner:
             RuntimeError: nothing awaits evaluation.
             ValueError: a wrong shape, more rows than candidates, or NaN/Inf.
         """
+    def remeasure_baseline(self) -> None:
+        """Forgets the noise-free score of the current controller: the next line search
+        measures it again (it is then the first of ``candidates``). On noisy measurements the
+        kept score won a comparison and is lucky more often than not.
+
+        Raises:
+            RuntimeError: candidates await evaluation.
+        """
     def __getnewargs__(self) -> tuple[_Array]: ...
     def __getstate__(self) -> dict[str, Any]:
         """The whole state as a dict of plain values and arrays (versioned)."""

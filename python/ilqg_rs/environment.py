@@ -10,7 +10,13 @@ Required (:class:`Environment`): ``state_dim`` (n), ``action_dim`` (m), ``reset(
 * :class:`HasJointLimits`: ``joint_limits``, ``(m, 2)`` rows ``[low, high]``; ``learn`` hands
   them to a learner without ``bounds``;
 * :class:`BatchedRollouts`: ``rollouts(controller, noise (N, T, m)) -> RolloutBatch``, the fast
-  path that replaces ``N`` loops of ``reset``/``step``.
+  path that replaces ``N`` loops of ``reset``/``step``;
+* :class:`DeclaresExactMeasurements`: ``exact_measurements = True`` says that every number the
+  environment reports is the truth (a simulation without a measurement model), so ``learn``
+  confirms a success from one noise-free rollout; without it (a real arm), it repeats them.
+
+A real arm's measured start differs a little from ``x0`` every time; ``learn`` accepts
+starts within its ``start_tolerance`` of ``x0``.
 
 ``ilqg_rs.envs.IiwaPositioning`` and ``ilqg_rs.arm.KstArm`` are environments. The protocols
 are ``runtime_checkable``; the package itself tests for the optional parts with the functions
@@ -28,11 +34,13 @@ from ilqg_rs._core import LinearGaussian
 
 __all__ = [
     "BatchedRollouts",
+    "DeclaresExactMeasurements",
     "Environment",
     "HasJointLimits",
     "ReportsToolPoints",
     "RolloutBatch",
     "check_environment",
+    "declares_exact_measurements",
     "has_batched_rollouts",
     "joint_limits",
     "reports_tool_points",
@@ -54,7 +62,8 @@ class Environment(Protocol):
         ...
 
     def reset(self) -> np.ndarray:
-        """Goes back to the start state and returns it, ``(n,)``; it must equal the learner's ``x0``."""
+        """Goes back to the start state and returns it as measured, ``(n,)``; it must lie within
+        ``learn``'s ``start_tolerance`` of the learner's ``x0``."""
         ...
 
     def step(self, u: np.ndarray) -> np.ndarray:
@@ -115,6 +124,14 @@ class BatchedRollouts(Protocol):
         ...
 
 
+@runtime_checkable
+class DeclaresExactMeasurements(Protocol):
+    """Whether every measurement is the truth (a repeated noise-free rollout reports the same)."""
+
+    @property
+    def exact_measurements(self) -> bool: ...
+
+
 _REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
 
 
@@ -136,6 +153,11 @@ def has_batched_rollouts(env: object) -> TypeGuard[BatchedRollouts]:
 def reports_tool_points(env: object) -> TypeGuard[ReportsToolPoints]:
     """Whether ``env`` reports ``tool_points(x)``."""
     return hasattr(env, "tool_points")
+
+
+def declares_exact_measurements(env: object) -> bool:
+    """Whether ``env`` says its measurements are exact (:class:`DeclaresExactMeasurements`)."""
+    return getattr(env, "exact_measurements", False) is True
 
 
 def joint_limits(env: object) -> np.ndarray | None:

@@ -24,8 +24,14 @@ class History:
             of ``sum_t c_t``), ``distance`` (noise-free final distance of the controller kept,
             mm), ``batch_distance`` (median final distance of the batch), ``spread`` (standard
             deviation of the batch's final tool positions, mm, or of its final distances),
-            ``cost_r2`` (mean R² of the cost fits), ``message``.
-        converged: the noise-free distance reached ``tolerance``.
+            ``cost_r2`` (mean R² of the cost fits), ``message``, and how a distance below the
+            tolerance was confirmed (:mod:`ilqg_rs.confirm`): ``confirmed`` (the upper bound is
+            below the tolerance: the run ends), ``confirmed_distance`` (mean of the
+            measurements, mm; then also the row's ``distance``), ``distance_bound`` (the upper
+            confidence bound, mm), ``confirmations`` (extra noise-free rollouts, counted in
+            ``rollouts``), ``confirmation`` (``"exact measurements"`` or ``"repeated
+            rollouts"``); None/0/False where nothing was confirmed.
+        converged: a distance below ``tolerance`` was confirmed.
         tolerance: mm.
         initial_distance: distance at the start state, mm.
         settings: the learner and cost settings of the run.

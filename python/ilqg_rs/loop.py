@@ -21,9 +21,11 @@ from typing import Any
 import numpy as np
 
 from ilqg_rs import _core
+from ilqg_rs.confirm import Confirmation, confirm
 from ilqg_rs.environment import (
     Environment,
     check_environment,
+    declares_exact_measurements,
     has_batched_rollouts,
     joint_limits,
     reports_tool_points,
@@ -49,6 +51,10 @@ def learn(
     callback: Callable[[Row], None] | None = None,
     bounds_from_env: bool = True,
     log: str | os.PathLike[str] | None = None,
+    start_tolerance: float = 0.1,
+    confirm: bool | None = None,
+    confidence: float = 0.99,
+    max_confirmations: int = 8,
 ) -> History:
     """Runs ``learner`` on ``env`` until the noise-free distance is below ``tolerance`` (mm)
     or ``max_iterations`` iterations.
@@ -65,6 +71,20 @@ def learn(
     array of ``[low, high]``), the learner gets them (unless ``bounds_from_env=False``): its
     mean commands then stay ``learner.bound_margin`` inside the joints' range.
 
+    A success is confirmed, not taken from one measurement: when the measured noise-free
+    distance of the controller kept falls below ``tolerance``, the same controller is rolled out
+    again (noise-free), at least 3 times, until a one-sided ``confidence`` bound on its distance
+    from these fresh measurements is below the tolerance (converged), or its lower bound is not,
+    or ``max_confirmations`` rollouts are spent (not converged: learning goes on). These
+    rollouts count too. With ``confirm=None`` (default) an environment that declares
+    ``exact_measurements = True`` (the simulation without a noise model) needs no repeat;
+    ``confirm=True`` always repeats, ``False`` never (one measurement decides). :mod:`ilqg_rs.confirm` has the rule.
+
+    Measured starts may differ from ``learner.x0`` (a real arm does not return exactly to the
+    same pose; its encoders are noisy): every rollout's measured start must lie within
+    ``start_tolerance`` of ``x0`` in every coordinate (the state's units: degrees for the
+    iiwa), and the regressions use the measured starts.
+
     With ``log=path``, every completed rollout is appended to the run log at ``path`` as it
     ends, and the learner's state after each update (``ilqg_rs.runlog``). If ``path`` already
     holds a run of the same learner (after a crash or a dropped link), the run resumes: the
@@ -73,37 +93,42 @@ def learn(
 
     Args:
         env: the environment (an ``ilqg_rs.Environment``).
-        learner: an ``ilqg_rs.Learner`` whose ``x0`` is the environment's start state.
+        learner: an ``ilqg_rs.Learner`` whose ``x0`` is the environment's start state (within
+            ``start_tolerance``).
         callback: called with each iteration's row.
         log: a run log to write, or to resume from.
 
     Raises:
         TypeError: ``env`` lacks a part of the environment protocol.
-        ValueError: bad arguments, the environment's sizes or start state disagree with the
-            learner's, or the log was written by a different learner.
+        ValueError: bad arguments, the environment's sizes disagree with the learner's, a
+            measured start lies farther than ``start_tolerance`` from ``x0``, or the log was
+            written by a different learner.
     """
     _check_arguments(env, learner, tolerance, max_iterations)
+    confirmation = _ConfirmationRule.of(env, confirm, confidence, max_confirmations)
+    start_tolerance = _check_start_tolerance(start_tolerance)
     if bounds_from_env:
         bounds_from_environment(learner, env)
     v, alpha = cost_settings(learner, v, alpha)
     _check_task_needs(env, learner)
-    start = _start_state(env, learner)
+    start = _start_state(env, learner, start_tolerance)
     initial_distance = float(env.distance(start))
     settings = _settings(learner, v, alpha)
     # A new run log, or the rows, rollouts and learner state of the run it holds.
     recorder = Recorder(env, learner, log, settings, initial_distance)
-    run = _Run(env, learner, recorder, v, alpha, tolerance, _staying_at_start(env, learner, start, initial_distance))
+    at_start = _staying_at_start(env, learner, start, initial_distance)
+    run = _Run(env, learner, recorder, v, alpha, tolerance, at_start, start_tolerance, confirmation)
 
     rows = recorder.rows
     total = rows[-1]["total_rollouts"] if rows else 0
     distance = rows[-1]["distance"] if rows else initial_distance
-    converged = distance < tolerance
+    converged = bool(rows) and _converged(rows[-1], tolerance)
     with _progress_bar(progress, max_iterations) as report:
         while not converged and len(rows) < max_iterations:
             iteration = len(rows) + 1
             row = run.iteration(iteration, distance, total)
             total, distance = row["total_rollouts"], row["distance"]
-            converged = distance < tolerance
+            converged = _converged(row, tolerance)
             rows.append(row)
             recorder.record_update(iteration, row)
             if callback is not None:
@@ -179,12 +204,62 @@ def _check_task_needs(env: Environment, learner: _core.Learner) -> None:
         raise ValueError("env: cost_model='task' needs an environment that reports tool_points")
 
 
-def _start_state(env: Environment, learner: _core.Learner) -> np.ndarray:
-    """``env.reset()``, which must be the learner's ``x0``."""
+def _check_start_tolerance(start_tolerance: float) -> float:
+    if not (isinstance(start_tolerance, (int, float)) and math.isfinite(start_tolerance) and start_tolerance >= 0):
+        raise ValueError(f"start_tolerance: expected a finite number >= 0 (the state's units), got {start_tolerance!r}")
+    return float(start_tolerance)
+
+
+def _start_state(env: Environment, learner: _core.Learner, start_tolerance: float) -> np.ndarray:
+    """``env.reset()``, which must lie within ``start_tolerance`` of the learner's ``x0``."""
     start = np.asarray(env.reset(), dtype=np.float64)
-    if not np.allclose(start, learner.x0, rtol=0.0, atol=1e-9):
-        raise ValueError(f"learner: x0 = {learner.x0} differs from the environment's start state {start}")
+    _check_starts(start[None], learner.x0, start_tolerance)
     return start
+
+
+def _check_starts(starts: np.ndarray, x0: np.ndarray, start_tolerance: float) -> None:
+    """Every measured start ``(N, n)`` within ``start_tolerance`` of ``x0``, or a ValueError
+    naming both."""
+    if starts.shape[1:] != x0.shape:
+        raise ValueError(f"env: measured starts of shape {starts.shape[1:]}, expected {x0.shape} like x0")
+    offsets = np.abs(starts - x0)
+    if not np.all(offsets <= start_tolerance):
+        row, joint = np.unravel_index(int(np.argmax(np.where(np.isfinite(offsets), offsets, np.inf))), offsets.shape)
+        raise ValueError(
+            f"learner: x0 = {np.round(x0, 6).tolist()} differs from the environment's measured start "
+            f"{np.round(starts[row], 6).tolist()} by {offsets[row, joint]:.4g} at coordinate {joint}, more than "
+            f"start_tolerance = {start_tolerance:g}"
+        )
+
+
+def _converged(row: Row, tolerance: float) -> bool:
+    """Whether an iteration ended the run: its success confirmed (rows of older run logs have
+    no confirmation: their distance decides)."""
+    if "confirmed" in row:
+        return bool(row["confirmed"])
+    return row["distance"] < tolerance
+
+
+@dataclasses.dataclass(frozen=True)
+class _ConfirmationRule:
+    """How ``learn`` confirms a success (see :mod:`ilqg_rs.confirm`)."""
+
+    exact: bool
+    confidence: float
+    max_measurements: int
+
+    @classmethod
+    def of(cls, env: Environment, confirm: bool | None, confidence: float, max_confirmations: int) -> _ConfirmationRule:
+        if confirm not in (None, True, False):
+            raise ValueError(f"confirm: expected None, True or False, got {confirm!r}")
+        if not (
+            isinstance(max_confirmations, int) and not isinstance(max_confirmations, bool) and max_confirmations >= 3
+        ):
+            raise ValueError(f"max_confirmations: expected an integer >= 3, got {max_confirmations!r}")
+        if not (isinstance(confidence, float) and 0.5 < confidence < 1.0):
+            raise ValueError(f"confidence: expected a number in (0.5, 1), got {confidence!r}")
+        exact = declares_exact_measurements(env) if confirm is None else not confirm
+        return cls(exact, confidence, max_confirmations)
 
 
 def _settings(learner: _core.Learner, v: float, alpha: float) -> dict[str, Any]:
@@ -267,6 +342,8 @@ class _Run:
     tolerance: float
     #: The noise-free rollout of a controller that keeps the start pose (None: run it).
     at_start: Trajectories | None
+    start_tolerance: float
+    confirmation: _ConfirmationRule
 
     @property
     def task(self) -> bool:
@@ -280,14 +357,55 @@ class _Run:
         ``total`` rollouts: the batch, then the candidates (line search) or one evaluation;
         returns its row."""
         batch, update = self.batch(iteration)
+        measured = None  # a new measurement of the kept controller's distance, if any
         if self.learner.step_rule == "line_search":
-            update, selected_distance, evaluations = self.candidates(iteration)
-            if selected_distance is not None:
-                distance = selected_distance
+            update, measured, evaluations = self.candidates(iteration)
         else:
-            distance, evaluations = self.evaluation(iteration), 1
+            measured, evaluations = self.evaluation(iteration), 1
+        outcome = None
+        if measured is not None:
+            distance = measured
+            if measured < self.tolerance:
+                outcome = self.confirm(iteration, measured)
+                distance = outcome.distance
+                evaluations += outcome.rollouts
+        if self.learner.step_rule == "line_search" and not self.confirmation.exact:
+            # On noisy measurements the kept score is a lucky one: measure it afresh next time.
+            self.learner.remeasure_baseline()
         used = len(batch.states) + evaluations
-        return _row(iteration, used, total + used, update, distance, batch)
+        row = _row(iteration, used, total + used, update, distance, batch)
+        row.update(
+            outcome.as_row()
+            if outcome is not None
+            else {
+                "confirmed": False,
+                "confirmed_distance": None,
+                "distance_bound": None,
+                "confirmations": 0,
+                "confirmation": None,
+            }
+        )
+        return row
+
+    def confirm(self, iteration: int, first: float) -> Confirmation:
+        """Confirms (or refutes) that the kept controller, measured at ``first`` mm, is within
+        the tolerance: more noise-free rollouts of it as the rule asks."""
+        repeats = iter(range(self.confirmation.max_measurements))
+
+        def measure() -> float:
+            index = next(repeats)
+            traj = self.noise_free(self.learner.controller, iteration, "confirmation", index)
+            return float(traj.distances[0, -1])
+
+        rule = self.confirmation
+        return confirm(
+            first,
+            measure,
+            self.tolerance,
+            exact=rule.exact,
+            confidence=rule.confidence,
+            max_measurements=rule.max_measurements,
+        )
 
     def batch(self, iteration: int) -> tuple[Trajectories, Any]:
         """The batch of the current controller and the learner's ``tell`` on it (or both from
@@ -296,7 +414,7 @@ class _Run:
         if told is not None:
             return told  # resumed after tell: the learner holds its state
         learner = self.learner
-        batch = self.recorder.run(learner.controller, learner.sample_noise(), iteration, "batch")
+        batch = self.rollouts(learner.controller, learner.sample_noise(), iteration, "batch")
         update = learner.tell(
             batch.states,
             batch.actions,
@@ -344,7 +462,15 @@ class _Run:
 
     def noise_free(self, controller: _core.LinearGaussian, iteration: int, phase: str, index: int) -> Trajectories:
         noise = np.zeros((1, self.learner.horizon, self.learner.action_dim))
-        return self.recorder.run(controller, noise, iteration, phase, index)
+        return self.rollouts(controller, noise, iteration, phase, index)
+
+    def rollouts(
+        self, controller: _core.LinearGaussian, noise: np.ndarray, iteration: int, phase: str, first: int = 0
+    ) -> Trajectories:
+        """The rollouts (run, or read back from the run log), their measured starts checked."""
+        trajectories = self.recorder.run(controller, noise, iteration, phase, first)
+        _check_starts(trajectories.states[:, 0], self.learner.x0, self.start_tolerance)
+        return trajectories
 
 
 def _row(iteration: int, used: int, total: int, update: Any, distance: float, batch: Trajectories) -> Row:

@@ -41,6 +41,7 @@ use crate::validate::{check_finite, check_positive, check_size};
 
 mod bounded;
 pub mod config;
+mod exploration;
 mod task;
 
 use bounded::solve_within_bounds;
@@ -93,6 +94,14 @@ struct Pending {
     batch_cost: f64,
     batch_size: usize,
     cost_r2: Vec<f64>,
+    /// The "task" model: the tool points' noise about the batch's position regression at the
+    /// final step (mm per coordinate; 0 for the other models), the floor of the exploration.
+    #[serde(default)]
+    point_noise: f64,
+    /// The states' noise about the batch's dynamics regression at the final step (per
+    /// coordinate), the floor of the scalar-cost models' exploration.
+    #[serde(default)]
+    state_noise: f64,
 }
 
 /// The record of one iteration (or, with the line search before `evaluate`, of its first half).
@@ -344,6 +353,8 @@ impl Learner {
             batch_cost,
             batch_size: batch.n_samples,
             cost_r2: fitted.cost_r2.clone(),
+            point_noise: fitted.point_noise.last().copied().unwrap_or(0.0),
+            state_noise: fitted.state_noise.last().copied().unwrap_or(0.0),
         };
         let update = Update {
             iteration: self.iteration + 1,
@@ -426,11 +437,17 @@ impl Learner {
         if let (Some(task), Some(row), Some((states, points))) = (self.config.task_model(), kept_row, rollouts) {
             let reference = Reference::row(&self.config, task, row, states, points);
             if accepted {
-                if let Some(reset) = task::reset_exploration(&self.config, task, &reference, &self.controller)? {
+                let reset =
+                    exploration::reset_for_task(&self.config, task, &reference, pending.point_noise, &self.controller)?;
+                if let Some(reset) = reset {
                     self.controller = reset;
                 }
             }
             self.reference = Some(reference);
+        } else if accepted && self.config.task_model().is_none() {
+            if let Some(floored) = exploration::floor_for_noise(&self.controller, pending.state_noise)? {
+                self.controller = floored;
+            }
         }
         self.baseline_cost = Some(kept_cost);
         self.iteration += 1;
@@ -595,6 +612,23 @@ impl Learner {
     /// Whether line search candidates await [`Learner::evaluate`].
     pub fn awaits_evaluation(&self) -> bool {
         self.pending.is_some()
+    }
+
+    /// Forgets the noise-free score of the current controller, so that the next line search
+    /// measures it again (its first candidate is then the current controller). On noisy
+    /// measurements the kept score is the one that won a comparison, so it is lucky more often
+    /// than not; without a fresh one later candidates are measured against luck.
+    ///
+    /// # Errors
+    /// `Protocol` while candidates await evaluation.
+    pub fn remeasure_baseline(&mut self) -> Result<()> {
+        if self.pending.is_some() {
+            return Err(CoreError::Protocol {
+                message: "remeasure_baseline: the line search candidates await evaluate(costs) first".into(),
+            });
+        }
+        self.baseline_cost = None;
+        Ok(())
     }
 
     /// Replaces the action bounds (`None`: no bounds of their own).

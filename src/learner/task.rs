@@ -1,11 +1,9 @@
 //! What the "task" cost model keeps between iterations: the noise-free reference rollout that
-//! anchors its linearisation, and the exploration reset after each accepted step.
+//! anchors its linearisation.
 
-use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
 use super::config::{Config, TaskConfig};
-use crate::controller::LinearGaussian;
 use crate::error::{shape_error, Result};
 use crate::validate::check_finite;
 
@@ -42,7 +40,7 @@ impl Reference {
     }
 
     /// Mean distance of the final tool points to the targets.
-    fn final_distance(&self, task: &TaskConfig) -> f64 {
+    pub(super) fn final_distance(&self, task: &TaskConfig) -> f64 {
         let width = task.targets.len();
         let last = &self.points[self.points.len() - width..];
         let n_points = task.n_points();
@@ -51,30 +49,4 @@ impl Reference {
             .sum::<f64>()
             / n_points as f64
     }
-}
-
-/// `controller` with the exploration reset to `S = cov_ini min(1, d / d_ref)^2 I`, `d` the
-/// reference's final distance; `None` when the reset is disabled.
-///
-/// # Errors
-/// From building the controller (never for finite inputs).
-pub(super) fn reset_exploration(
-    config: &Config,
-    task: &TaskConfig,
-    reference: &Reference,
-    controller: &LinearGaussian,
-) -> Result<Option<LinearGaussian>> {
-    if task.exploration_distance == 0.0 {
-        return Ok(None);
-    }
-    let ratio = (reference.final_distance(task) / task.exploration_distance).min(1.0);
-    // Never exactly zero: the covariance must stay positive definite.
-    let variance = (config.cov_ini * ratio * ratio).max(1e-12 * config.cov_ini);
-    let m = controller.action_dim();
-    LinearGaussian::new(
-        controller.gains.clone(),
-        controller.offsets.clone(),
-        vec![DMatrix::identity(m, m) * variance; controller.horizon()],
-    )
-    .map(Some)
 }

@@ -436,6 +436,12 @@ impl PyLearner {
         Ok(learner.evaluation_complete(&values, count)?)
     }
 
+    /// Forgets the noise-free score of the current controller: the next line search measures it
+    /// again (first in ``candidates``). On noisy measurements the kept score is a lucky one.
+    fn remeasure_baseline(&self, py: Python<'_>) -> PyResult<()> {
+        Ok(self.lock(py).remeasure_baseline()?)
+    }
+
     /// Noise-free rollout of the current controller kept by the "task" model:
     /// (states (T+1, n), tool points (T+1, P, 3)), or None.
     #[getter]

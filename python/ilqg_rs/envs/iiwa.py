@@ -18,6 +18,7 @@ Two modes share one interface:
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import numbers
 import os
@@ -28,6 +29,8 @@ from typing import Any
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
+
+from ilqg_rs.envs.noise import MeasurementNoise, NoiseSource
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
@@ -72,17 +75,27 @@ _VALUES_PER_CALL = 2**21
 class Rollouts:
     """A batch of ``N`` rollouts of horizon ``T`` (``n`` joints, ``P`` tool points).
 
+    ``states``, ``distances`` and ``tool_points`` are what the arm reports (with the
+    environment's measurement noise, if any): the learner's view. The ``true_`` fields are the
+    simulation's truth, for tests and benchmarks; without noise they equal the measured ones.
+
     Attributes:
-        states: (N, T+1, n) joint angles, degrees; ``states[:, 0]`` is the start pose.
+        states: (N, T+1, n) measured joint angles, degrees; ``states[:, 0]`` is the start pose.
         actions: (N, T, m) commanded joint angles, degrees.
-        distances: (N, T+1) mean tool-point-to-target distance of each state, mm.
-        tool_points: (N, T+1, P, 3) tool points in the base frame, mm.
+        distances: (N, T+1) mean measured tool-point-to-target distance of each state, mm.
+        tool_points: (N, T+1, P, 3) measured tool points in the base frame, mm.
+        true_states: (N, T+1, n) the joint angles reached, degrees.
+        true_tool_points: (N, T+1, P, 3) the tool points reached, mm.
+        true_distances: (N, T+1) their mean distance to the targets, mm.
     """
 
     states: np.ndarray
     actions: np.ndarray
     distances: np.ndarray
     tool_points: np.ndarray
+    true_states: np.ndarray
+    true_tool_points: np.ndarray
+    true_distances: np.ndarray
 
 
 def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
@@ -218,6 +231,11 @@ class IiwaPositioning:
         settle_time: seconds simulated after the end of the command ramp (physics mode).
         max_joint_speed: (n,) degrees per second of the command ramp (default KUKA's).
         n_threads: simulation threads for batched physics rollouts (default: all cores).
+        noise: an :class:`ilqg_rs.envs.MeasurementNoise` (tool-point noise, encoder noise,
+            repeatability of each move, start scatter), or None for exact measurements. The
+            learner then sees noisy joints and tool points; the truth stays in the ``true_``
+            fields of :meth:`rollouts` and in :attr:`true_state`.
+        noise_seed: the seed of the measurement noise (None: fresh entropy).
     """
 
     def __init__(
@@ -234,6 +252,8 @@ class IiwaPositioning:
         settle_time: float = 1.5,
         max_joint_speed=None,
         n_threads: int | None = None,
+        noise: MeasurementNoise | None = None,
+        noise_seed: int | None = None,
     ):
         if mode not in _MODES:
             raise ValueError(f"mode: expected one of {_MODES}, got {mode!r}")
@@ -306,6 +326,12 @@ class IiwaPositioning:
             raise ValueError(f"n_threads: expected a positive integer, got {n_threads!r}")
         self.n_threads: int = int(n_threads) if n_threads is not None else (os.cpu_count() or 1)
 
+        self._noise: NoiseSource = NoiseSource(noise, noise_seed)
+        #: The measurement model (None: exact measurements).
+        self.noise: MeasurementNoise | None = noise
+        # Measured tool points of the states this environment reported, by state: what the arm
+        # reported for that pose (distance() and tool_points() of a reported state return it).
+        self._measured: collections.OrderedDict[bytes, np.ndarray] = collections.OrderedDict()
         self._pool: Any = None  # mujoco.rollout.Rollout, made on the first batched physics call
         if mode == "physics":
             self._setup_physics()
@@ -325,38 +351,60 @@ class IiwaPositioning:
 
     # ---------------------------------------------------------------- protocol
 
+    @property
+    def exact_measurements(self) -> bool:
+        """Whether every measurement is the truth (no noise model, or all levels zero): a
+        repeated noise-free rollout then reports the same numbers."""
+        return self._noise.exact
+
+    @property
+    def true_state(self) -> np.ndarray:
+        """The joint angles (n,) degrees the arm is at (the truth behind the last report)."""
+        return self._true.copy()
+
     def reset(self) -> np.ndarray:
-        """Put the arm back at ``x0`` (at rest); returns a copy of ``x0`` (n,) degrees."""
-        self._x = self.x0.copy()
+        """Put the arm back at ``x0`` (at rest; with a start scatter, near it); returns the
+        measured joints (n,) degrees (``x0`` itself without noise)."""
+        self._true = self._noise.start(self.x0)
         if self.mode == "physics":
-            self._state = self._rest_state(self.x0)
-        return self._x.copy()
+            self._state = self._rest_state(self._true)
+        return self._report(self._true)
 
     def step(self, u) -> np.ndarray:
-        """Command the joint angles ``u`` (n,) degrees; returns the new state (n,) degrees.
+        """Command the joint angles ``u`` (n,) degrees; returns the measured state (n,) degrees.
 
-        Kinematic mode: exactly ``u``. Physics mode: the settled, measured joint angles.
+        Kinematic mode: the arm reaches ``u`` (up to its repeatability). Physics mode: the
+        settled joint angles.
         """
         u = _finite_array("u", u, (self.action_dim,))
+        command = self._noise.reached(u)
         if self.mode == "kinematic":
-            self._x = u.copy()
+            self._true = command
         else:
-            states, x = self._move(self._state[None], self._x[None], u[None])
-            self._state, self._x = states[0], x[0]
-        return self._x.copy()
+            states, x = self._move(self._state[None], self._true[None], command[None])
+            self._state, self._true = states[0], x[0]
+        return self._report(self._true)
 
     def distance(self, x) -> float:
-        """Mean distance (mm) of the tool points to their targets in state ``x`` (n,) degrees."""
-        return float(self.distances(_finite_array("x", x, (self.state_dim,))))
+        """Mean distance (mm) of the tool points to their targets in state ``x`` (n,) degrees,
+        as measured (:meth:`tool_points`)."""
+        points = self.tool_points(x)
+        return float(np.linalg.norm(points - self.target_points, axis=-1).mean())
 
     def distances(self, states) -> np.ndarray:
-        """Vectorised :meth:`distance`: ``states`` (..., n) degrees -> (...) mm."""
+        """The model's distances, exact: ``states`` (..., n) degrees -> (...) mm."""
         points = self.tool_points_batch(_finite_array("states", states, (..., self.state_dim)))
         return np.linalg.norm(points - self.target_points, axis=-1).mean(axis=-1)
 
     def tool_points(self, x) -> np.ndarray:
-        """Tool points (P, 3) mm in the base frame for the state ``x`` (n,) degrees."""
-        return self.tool_points_batch(_finite_array("x", x, (self.state_dim,)))
+        """Tool points (P, 3) mm in the base frame for the state ``x`` (n,) degrees, as measured:
+        for a state this environment reported, the tool points it measured there; for any other
+        state, a fresh measurement of the model's tool points at ``x``."""
+        x = _finite_array("x", x, (self.state_dim,))
+        measured = self._measured.get(x.tobytes())
+        if measured is not None:
+            return measured.copy()
+        return self._noise.points(self.tool_points_batch(x))
 
     def tool_points_batch(self, states) -> np.ndarray:
         """Tool points (..., P, 3) mm in the base frame for ``states`` (..., n) degrees."""
@@ -410,21 +458,33 @@ class IiwaPositioning:
         if batch < 1:
             raise ValueError(f"noise: expected shape (N, {horizon}, {m}) with N >= 1, got {noise.shape}")
 
+        true = np.empty((batch, horizon + 1, n))
         states = np.empty((batch, horizon + 1, n))
         actions = np.empty((batch, horizon, m))
-        states[:, 0] = self.x0
-        sim = np.tile(self._rest_state(self.x0), (batch, 1)) if self.mode == "physics" else None
+        true[:, 0] = self._noise.start(self.x0, batch)
+        states[:, 0] = self._noise.joints(true[:, 0])
+        sim = np.array([self._rest_state(x) for x in true[:, 0]]) if self.mode == "physics" else None
         for t in range(horizon):
             u = controller.act(t, np.ascontiguousarray(states[:, t]), np.ascontiguousarray(noise[:, t]))
             actions[:, t] = _finite_array(f"controller.act(t={t}) output", u, (batch, m))
+            command = self._noise.reached(actions[:, t])
             if self.mode == "kinematic":
-                states[:, t + 1] = actions[:, t]
+                true[:, t + 1] = command
             else:
                 assert sim is not None  # physics mode
-                sim, states[:, t + 1] = self._move(sim, states[:, t], actions[:, t])
-        points = self.tool_points_batch(states)
-        distances = np.linalg.norm(points - self.target_points, axis=-1).mean(axis=-1)
-        return Rollouts(states=states, actions=actions, distances=distances, tool_points=points)
+                sim, true[:, t + 1] = self._move(sim, true[:, t], command)
+            states[:, t + 1] = self._noise.joints(true[:, t + 1])
+        true_points = self.tool_points_batch(true)
+        points = self._noise.points(true_points)
+        return Rollouts(
+            states=states,
+            actions=actions,
+            distances=np.linalg.norm(points - self.target_points, axis=-1).mean(axis=-1),
+            tool_points=points,
+            true_states=true,
+            true_tool_points=true_points,
+            true_distances=np.linalg.norm(true_points - self.target_points, axis=-1).mean(axis=-1),
+        )
 
     def close(self) -> None:
         """Stop the simulation threads (physics mode); the environment is unusable after."""
@@ -446,6 +506,15 @@ class IiwaPositioning:
         )
 
     # ---------------------------------------------------------------- internals
+
+    def _report(self, true: np.ndarray) -> np.ndarray:
+        """The measured joints for the true ones, with the tool points measured there kept
+        under them (the last few thousand states)."""
+        measured = self._noise.joints(true)
+        self._measured[measured.tobytes()] = self._noise.points(self.tool_points_batch(true))
+        while len(self._measured) > 4096:
+            self._measured.popitem(last=False)
+        return measured.copy()
 
     def _lookup(self, argument: str, kind, name: str) -> int:
         index = mujoco.mj_name2id(self.model, kind, name)

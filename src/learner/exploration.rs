@@ -1,0 +1,120 @@
+//! The exploration after an accepted step: the maximum-entropy covariance `Q_uu^-1` of the
+//! backward pass, reset or floored where it would starve the next regressions.
+//!
+//! * "task" model: `S = cov_ini min(1, d / d_ref)^2 I` with `d` the reference's final distance
+//!   (the maximum-entropy covariance collapses along the three task directions and the runs
+//!   stall), but `d` at least [`TOOL_NOISE_FLOOR`] times the tool points' measurement noise;
+//! * the scalar-cost models: every eigenvalue of `S_t` at least `(`[`STATE_NOISE_FLOOR`]` s)^2`,
+//!   `s` the states' noise about the dynamics regression. Exploration that moves the arm less
+//!   than the noise of its measured joints leaves the cost regression with nothing but noise.
+//!
+//! Without measurement noise both floors sit far below the exploration (the residuals are the
+//! linearisation's, of the order of the exploration squared) and change nothing.
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+use super::config::{Config, TaskConfig};
+use super::task::Reference;
+use crate::controller::LinearGaussian;
+use crate::dense::symmetrize;
+use crate::error::Result;
+
+/// How many standard deviations of the tool points' measurement noise the distance of the task
+/// model's reset is kept above: its exploration then moves the tool points well beyond their
+/// noise (measured on the iiwa at 0.02 mm of noise: 25 stalls some runs at 0.2 mm, 100 none).
+pub const TOOL_NOISE_FLOOR: f64 = 100.0;
+
+/// How many standard deviations of the states' noise the exploration keeps in every direction.
+pub const STATE_NOISE_FLOOR: f64 = 10.0;
+
+/// `controller` with the task model's reset `S = cov_ini min(1, d / d_ref)^2 I` (see the module
+/// documentation; `point_noise` in mm); `None` when the reset is disabled.
+///
+/// # Errors
+/// From building the controller (never for finite inputs).
+pub(super) fn reset_for_task(
+    config: &Config,
+    task: &TaskConfig,
+    reference: &Reference,
+    point_noise: f64,
+    controller: &LinearGaussian,
+) -> Result<Option<LinearGaussian>> {
+    if task.exploration_distance == 0.0 {
+        return Ok(None);
+    }
+    let distance = reference.final_distance(task).max(TOOL_NOISE_FLOOR * point_noise);
+    let ratio = (distance / task.exploration_distance).min(1.0);
+    // Never exactly zero: the covariance must stay positive definite.
+    let variance = (config.cov_ini * ratio * ratio).max(1e-12 * config.cov_ini);
+    let m = controller.action_dim();
+    LinearGaussian::new(
+        controller.gains.clone(),
+        controller.offsets.clone(),
+        vec![DMatrix::identity(m, m) * variance; controller.horizon()],
+    )
+    .map(Some)
+}
+
+/// `controller` with every eigenvalue of its covariances raised to `(STATE_NOISE_FLOOR
+/// state_noise)^2` at least; `None` when none is below.
+///
+/// # Errors
+/// From building the controller (never for finite inputs).
+pub(super) fn floor_for_noise(controller: &LinearGaussian, state_noise: f64) -> Result<Option<LinearGaussian>> {
+    let floor = (STATE_NOISE_FLOOR * state_noise).powi(2);
+    // (A covariance floored before passes despite the rounding of its eigenvalues.)
+    let above = |s: &DMatrix<f64>| SymmetricEigen::new(s.clone()).eigenvalues.min() >= floor * (1.0 - 1e-9);
+    if floor.is_nan() || floor <= 0.0 || controller.cov.iter().all(above) {
+        return Ok(None);
+    }
+    let cov = controller
+        .cov
+        .iter()
+        .map(|s| {
+            let eig = SymmetricEigen::new(s.clone());
+            let raised = eig.eigenvalues.map(|l| l.max(floor));
+            symmetrize(&eig.eigenvectors * DMatrix::from_diagonal(&raised) * eig.eigenvectors.transpose())
+        })
+        .collect();
+    LinearGaussian::new(controller.gains.clone(), controller.offsets.clone(), cov).map(Some)
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{DMatrix, DVector};
+
+    use super::*;
+    use crate::regression::CostModel;
+
+    fn controller(cov: DMatrix<f64>) -> LinearGaussian {
+        LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![cov]).unwrap()
+    }
+
+    #[test]
+    fn the_noise_floor_raises_only_the_small_eigenvalues() {
+        // Eigenvalues 4 and 1e-6 along (1, 1) and (1, -1): the floor (10 * 0.01)^2 = 0.01
+        // raises the second only, keeping the eigenvectors.
+        let (a, b) = (4.0, 1e-6);
+        let cov = DMatrix::from_row_slice(2, 2, &[(a + b) / 2.0, (a - b) / 2.0, (a - b) / 2.0, (a + b) / 2.0]);
+        let floored = floor_for_noise(&controller(cov), 0.01).unwrap().unwrap();
+        let expected = DMatrix::from_row_slice(2, 2, &[2.005, 1.995, 1.995, 2.005]);
+        assert!((&floored.cov[0] - expected).amax() < 1e-12, "{}", floored.cov[0]);
+        assert!(floor_for_noise(&floored, 0.01).unwrap().is_none(), "already above the floor");
+        assert!(floor_for_noise(&controller(DMatrix::identity(2, 2) * 1e-9), 0.0).unwrap().is_none());
+    }
+
+    #[test]
+    fn the_task_reset_keeps_its_distance_above_the_tool_noise() {
+        let mut config = Config::new(DVector::zeros(2), CostModel::Task);
+        config.cov_ini = 4.0;
+        let task = TaskConfig::new(vec![0.0, 0.0, 0.0]);
+        let reference = Reference { states: vec![0.0; 4], points: vec![0.0, 0.0, 0.0, 0.5, 0.0, 0.0] };
+        let base = controller(DMatrix::identity(2, 2));
+        // d = 0.5 mm, no noise: S = 4 (0.5 / 100)^2 I.
+        let quiet = reset_for_task(&config, &task, &reference, 0.0, &base).unwrap().unwrap();
+        assert!((quiet.cov[0][(0, 0)] - 4.0 * 0.005f64.powi(2)).abs() < 1e-15);
+        // 0.02 mm of tool noise: the distance is taken as 100 * 0.02 = 2 mm.
+        let noisy = reset_for_task(&config, &task, &reference, 0.02, &base).unwrap().unwrap();
+        assert!((noisy.cov[0][(0, 0)] - 4.0 * 0.02f64.powi(2)).abs() < 1e-15);
+    }
+}
