@@ -42,6 +42,8 @@ ROW_KEYS = {
     "distance_bound",
     "confirmations",
     "confirmation",
+    "motion_time",
+    "total_motion_time",
 }
 
 
@@ -104,6 +106,10 @@ class ThinEnv:
         self.exact_measurements = env.exact_measurements
         self.steps = 0
 
+    @property
+    def motion_time(self):
+        return self._env.motion_time
+
     def reset(self):
         return self._env.reset()
 
@@ -165,6 +171,10 @@ def rows_equal(a, b):
         for key in ra:
             x, y = ra[key], rb[key]
             if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+                continue
+            if key.endswith("motion_time") and x is not None and y is not None:
+                if not math.isclose(x, y, rel_tol=1e-12):  # summed in another order
+                    return False
                 continue
             if x != y:
                 return False

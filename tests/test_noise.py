@@ -235,7 +235,6 @@ def test_one_lucky_measurement_is_not_a_success():
     [
         ("start_tolerance", -1.0),
         ("start_tolerance", math.nan),
-        ("start_tolerance", math.inf),
         ("confidence", 1.5),
         ("confidence", math.nan),
         ("max_confirmations", 2),

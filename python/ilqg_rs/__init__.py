@@ -34,6 +34,7 @@ from ilqg_rs.environment import (
     DeclaresExactMeasurements,
     Environment,
     HasJointLimits,
+    ReportsMotionTime,
     ReportsToolPoints,
     RolloutBatch,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "LinearGaussian",
     "LocalModel",
     "NotPositiveDefinite",
+    "ReportsMotionTime",
     "ReportsToolPoints",
     "RolloutBatch",
     "SafetyEnvelope",

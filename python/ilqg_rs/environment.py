@@ -13,7 +13,10 @@ Required (:class:`Environment`): ``state_dim`` (n), ``action_dim`` (m), ``reset(
   path that replaces ``N`` loops of ``reset``/``step``;
 * :class:`DeclaresExactMeasurements`: ``exact_measurements = True`` says that every number the
   environment reports is the truth (a simulation without a measurement model), so ``learn``
-  confirms a success from one noise-free rollout; without it (a real arm), it repeats them.
+  confirms a success from one noise-free rollout; without it (a real arm), it repeats them;
+* :class:`ReportsMotionTime`: ``motion_time``, the seconds of motion of every move so far (the
+  robot's time: a simulation's estimate, a real arm's measurement); ``learn`` records it per
+  iteration.
 
 A real arm's measured start differs a little from ``x0`` every time; ``learn`` accepts
 starts within its ``start_tolerance`` of ``x0``.
@@ -37,12 +40,14 @@ __all__ = [
     "DeclaresExactMeasurements",
     "Environment",
     "HasJointLimits",
+    "ReportsMotionTime",
     "ReportsToolPoints",
     "RolloutBatch",
     "check_environment",
     "declares_exact_measurements",
     "has_batched_rollouts",
     "joint_limits",
+    "motion_time",
     "reports_tool_points",
 ]
 
@@ -132,6 +137,16 @@ class DeclaresExactMeasurements(Protocol):
     def exact_measurements(self) -> bool: ...
 
 
+@runtime_checkable
+class ReportsMotionTime(Protocol):
+    """How long the environment's moves have taken so far."""
+
+    @property
+    def motion_time(self) -> float:
+        """Seconds of motion of every move so far (it only grows)."""
+        ...
+
+
 _REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
 
 
@@ -158,6 +173,12 @@ def reports_tool_points(env: object) -> TypeGuard[ReportsToolPoints]:
 def declares_exact_measurements(env: object) -> bool:
     """Whether ``env`` says its measurements are exact (:class:`DeclaresExactMeasurements`)."""
     return getattr(env, "exact_measurements", False) is True
+
+
+def motion_time(env: object) -> float | None:
+    """``env.motion_time`` in seconds, or None when the environment does not report it."""
+    value = getattr(env, "motion_time", None)
+    return None if value is None else float(value)
 
 
 def joint_limits(env: object) -> np.ndarray | None:

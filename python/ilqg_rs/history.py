@@ -30,7 +30,9 @@ class History:
             measurements, mm; then also the row's ``distance``), ``distance_bound`` (the upper
             confidence bound, mm), ``confirmations`` (extra noise-free rollouts, counted in
             ``rollouts``), ``confirmation`` (``"exact measurements"`` or ``"repeated
-            rollouts"``); None/0/False where nothing was confirmed.
+            rollouts"``); None/0/False where nothing was confirmed; ``motion_time`` and
+            ``total_motion_time``: seconds of robot motion in the iteration and up to it (None
+            when the environment does not report its motion time).
         converged: a distance below ``tolerance`` was confirmed.
         tolerance: mm.
         initial_distance: distance at the start state, mm.
@@ -52,6 +54,11 @@ class History:
     def rollouts(self) -> int:
         """Rollouts used in all: batches plus noise-free evaluations."""
         return self.rows[-1]["total_rollouts"] if self.rows else 0
+
+    @property
+    def motion_time(self) -> float | None:
+        """Seconds of robot motion in all (None when the environment does not report it)."""
+        return self.rows[-1].get("total_motion_time") if self.rows else 0.0
 
     @property
     def final_distance(self) -> float:
@@ -85,6 +92,7 @@ class History:
             "converged": self.converged,
             "iterations": self.iterations,
             "rollouts": self.rollouts,
+            "motion_time": self.motion_time,
             "final_distance": self.final_distance,
             "best_distance": self.best_distance,
             "initial_distance": self.initial_distance,

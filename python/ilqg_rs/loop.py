@@ -28,6 +28,7 @@ from ilqg_rs.environment import (
     declares_exact_measurements,
     has_batched_rollouts,
     joint_limits,
+    motion_time,
     reports_tool_points,
 )
 from ilqg_rs.history import History
@@ -127,6 +128,7 @@ def learn(
         while not converged and len(rows) < max_iterations:
             iteration = len(rows) + 1
             row = run.iteration(iteration, distance, total)
+            row["total_motion_time"] = _total_motion_time(rows, row)
             total, distance = row["total_rollouts"], row["distance"]
             converged = _converged(row, tolerance)
             rows.append(row)
@@ -205,8 +207,11 @@ def _check_task_needs(env: Environment, learner: _core.Learner) -> None:
 
 
 def _check_start_tolerance(start_tolerance: float) -> float:
-    if not (isinstance(start_tolerance, (int, float)) and math.isfinite(start_tolerance) and start_tolerance >= 0):
-        raise ValueError(f"start_tolerance: expected a finite number >= 0 (the state's units), got {start_tolerance!r}")
+    if not (isinstance(start_tolerance, (int, float)) and not math.isnan(start_tolerance) and start_tolerance >= 0):
+        raise ValueError(
+            "start_tolerance: expected a number >= 0 (the state's units; math.inf admits any start), "
+            f"got {start_tolerance!r}"
+        )
     return float(start_tolerance)
 
 
@@ -230,6 +235,15 @@ def _check_starts(starts: np.ndarray, x0: np.ndarray, start_tolerance: float) ->
             f"{np.round(starts[row], 6).tolist()} by {offsets[row, joint]:.4g} at coordinate {joint}, more than "
             f"start_tolerance = {start_tolerance:g}"
         )
+
+
+def _total_motion_time(rows: list[Row], row: Row) -> float | None:
+    """The seconds of motion up to and including ``row`` (None when the environment does not
+    report its motion time)."""
+    if row["motion_time"] is None:
+        return None
+    before = rows[-1].get("total_motion_time") if rows else 0.0
+    return (before or 0.0) + row["motion_time"]
 
 
 def _converged(row: Row, tolerance: float) -> bool:
@@ -356,6 +370,7 @@ class _Run:
         """Runs iteration ``iteration`` from a controller at noise-free ``distance`` (mm) after
         ``total`` rollouts: the batch, then the candidates (line search) or one evaluation;
         returns its row."""
+        clock = motion_time(self.env)
         batch, update = self.batch(iteration)
         measured = None  # a new measurement of the kept controller's distance, if any
         if self.learner.step_rule == "line_search":
@@ -374,6 +389,8 @@ class _Run:
             self.learner.remeasure_baseline()
         used = len(batch.states) + evaluations
         row = _row(iteration, used, total + used, update, distance, batch)
+        moved = None if clock is None else motion_time(self.env)
+        row["motion_time"] = None if clock is None or moved is None else moved - clock
         row.update(
             outcome.as_row()
             if outcome is not None

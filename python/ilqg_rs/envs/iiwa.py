@@ -87,6 +87,9 @@ class Rollouts:
         true_states: (N, T+1, n) the joint angles reached, degrees.
         true_tool_points: (N, T+1, P, 3) the tool points reached, mm.
         true_distances: (N, T+1) their mean distance to the targets, mm.
+        durations: (N,) seconds of motion of each rollout on one arm: the move back to the
+            start from where the previous rollout ended, then its T moves
+            (:meth:`IiwaPositioning.move_duration`).
     """
 
     states: np.ndarray
@@ -96,6 +99,7 @@ class Rollouts:
     true_states: np.ndarray
     true_tool_points: np.ndarray
     true_distances: np.ndarray
+    durations: np.ndarray
 
 
 def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
@@ -228,14 +232,21 @@ class IiwaPositioning:
         joint_names: the 7 (or ``n``) hinge joints of the arm, base first
             (default ``joint1`` ... ``joint7``).
         site: the flange site (default ``"flange"``), z axis out of the flange.
-        settle_time: seconds simulated after the end of the command ramp (physics mode).
+        settle_time: seconds simulated after the end of the command ramp (physics mode), and
+            counted after every move in the motion time (both modes).
         max_joint_speed: (n,) degrees per second of the command ramp (default KUKA's).
+        relative_velocity: the fraction of ``max_joint_speed`` a move runs at, in (0, 1] (a KUKA
+            controller's ``jRelVel``; default 1): the physics ramp's speed and the motion time.
         n_threads: simulation threads for batched physics rollouts (default: all cores).
         noise: an :class:`ilqg_rs.envs.MeasurementNoise` (tool-point noise, encoder noise,
             repeatability of each move, start scatter), or None for exact measurements. The
             learner then sees noisy joints and tool points; the truth stays in the ``true_``
             fields of :meth:`rollouts` and in :attr:`true_state`.
         noise_seed: the seed of the measurement noise (None: fresh entropy).
+        return_to_start: whether ``reset()`` (and every rollout) goes back to ``x0`` first
+            (default); with False the arm stays where it is and the next rollout starts there
+            (no move back: shorter motion, but starts far from ``x0``: ``learn`` then needs a
+            ``start_tolerance`` that admits them).
     """
 
     def __init__(
@@ -251,9 +262,11 @@ class IiwaPositioning:
         site: str | None = None,
         settle_time: float = 1.5,
         max_joint_speed=None,
+        relative_velocity: float = 1.0,
         n_threads: int | None = None,
         noise: MeasurementNoise | None = None,
         noise_seed: int | None = None,
+        return_to_start: bool = True,
     ):
         if mode not in _MODES:
             raise ValueError(f"mode: expected one of {_MODES}, got {mode!r}")
@@ -322,6 +335,12 @@ class IiwaPositioning:
         self.max_joint_speed: np.ndarray = _finite_array("max_joint_speed", max_joint_speed, (n,))
         if np.any(self.max_joint_speed <= 0):
             raise ValueError("max_joint_speed: must be positive (degrees per second)")
+        if not (isinstance(relative_velocity, numbers.Real) and 0 < relative_velocity <= 1):
+            raise ValueError(f"relative_velocity: expected a number in (0, 1], got {relative_velocity!r}")
+        self.relative_velocity: float = float(relative_velocity)
+        #: Seconds of motion of every move so far (resets, steps and rollouts), see
+        #: :meth:`move_duration`.
+        self.motion_time: float = 0.0
         if n_threads is not None and (not isinstance(n_threads, numbers.Integral) or n_threads < 1):
             raise ValueError(f"n_threads: expected a positive integer, got {n_threads!r}")
         self.n_threads: int = int(n_threads) if n_threads is not None else (os.cpu_count() or 1)
@@ -335,7 +354,13 @@ class IiwaPositioning:
         self._pool: Any = None  # mujoco.rollout.Rollout, made on the first batched physics call
         if mode == "physics":
             self._setup_physics()
-        self.reset()
+        self.return_to_start: bool = bool(return_to_start)
+        self._pose: np.ndarray = self.x0.copy()  # the true joints at the end of the last move, for the motion time
+        # The arm starts at rest at x0 (with a start scatter, near it).
+        self._true: np.ndarray = self._noise.start(self.x0)
+        # The full physics state (physics mode; empty in kinematic mode).
+        self._state: np.ndarray = self._rest_state(self._true) if mode == "physics" else np.empty(0)
+        self._report(self._true)
 
     @classmethod
     def situation(cls, name: str, **options) -> IiwaPositioning:
@@ -362,10 +387,23 @@ class IiwaPositioning:
         """The joint angles (n,) degrees the arm is at (the truth behind the last report)."""
         return self._true.copy()
 
+    def move_duration(self, start, command) -> np.ndarray:
+        """Seconds a move from the joints ``start`` to ``command`` (..., n) degrees takes: the
+        slowest joint at ``relative_velocity`` of its speed limit, then ``settle_time``; no
+        time for no move. Returns (...)."""
+        delta = np.abs(np.asarray(command, dtype=np.float64) - np.asarray(start, dtype=np.float64))
+        ramp = np.max(delta / (self.max_joint_speed * self.relative_velocity), axis=-1)
+        return np.where(np.max(delta, axis=-1) > 0, ramp + self.settle_time, 0.0)
+
     def reset(self) -> np.ndarray:
         """Put the arm back at ``x0`` (at rest; with a start scatter, near it); returns the
-        measured joints (n,) degrees (``x0`` itself without noise)."""
+        measured joints (n,) degrees (``x0`` itself without noise). With
+        ``return_to_start=False`` the arm stays where it is (its joints are measured again)."""
+        if not self.return_to_start:
+            return self._report(self._true)
+        self.motion_time += float(self.move_duration(self._pose, self.x0))
         self._true = self._noise.start(self.x0)
+        self._pose = self._true
         if self.mode == "physics":
             self._state = self._rest_state(self._true)
         return self._report(self._true)
@@ -377,12 +415,14 @@ class IiwaPositioning:
         settled joint angles.
         """
         u = _finite_array("u", u, (self.action_dim,))
+        self.motion_time += float(self.move_duration(self._true, u))
         command = self._noise.reached(u)
         if self.mode == "kinematic":
             self._true = command
         else:
             states, x = self._move(self._state[None], self._true[None], command[None])
             self._state, self._true = states[0], x[0]
+        self._pose = self._true
         return self._report(self._true)
 
     def distance(self, x) -> float:
@@ -458,24 +498,28 @@ class IiwaPositioning:
         if batch < 1:
             raise ValueError(f"noise: expected shape (N, {horizon}, {m}) with N >= 1, got {noise.shape}")
 
-        true = np.empty((batch, horizon + 1, n))
-        states = np.empty((batch, horizon + 1, n))
-        actions = np.empty((batch, horizon, m))
-        true[:, 0] = self._noise.start(self.x0, batch)
-        states[:, 0] = self._noise.joints(true[:, 0])
-        sim = np.array([self._rest_state(x) for x in true[:, 0]]) if self.mode == "physics" else None
-        for t in range(horizon):
-            u = controller.act(t, np.ascontiguousarray(states[:, t]), np.ascontiguousarray(noise[:, t]))
-            actions[:, t] = _finite_array(f"controller.act(t={t}) output", u, (batch, m))
-            command = self._noise.reached(actions[:, t])
-            if self.mode == "kinematic":
-                true[:, t + 1] = command
-            else:
-                assert sim is not None  # physics mode
-                sim, true[:, t + 1] = self._move(sim, true[:, t], command)
-            states[:, t + 1] = self._noise.joints(true[:, t + 1])
+        if self.return_to_start:
+            true0 = self._noise.start(self.x0, batch)
+            sim = np.array([self._rest_state(x) for x in true0]) if self.mode == "physics" else None
+            parts = [self._simulate(controller, noise, true0, sim)]
+            previous_end = np.concatenate([self._pose[None], parts[0][0][:-1, -1]])
+            self._pose = parts[0][0][-1, -1].copy()
+            back = self.move_duration(previous_end, self.x0)
+        else:
+            # Each rollout starts where the previous one ended: one at a time.
+            parts = []
+            for i in range(batch):
+                sim = self._state[None] if self.mode == "physics" else None
+                parts.append(self._simulate(controller, noise[i : i + 1], self._true[None], sim))
+                self._true = self._pose = parts[-1][0][0, -1].copy()
+                if self.mode == "physics":
+                    self._state = parts[-1][3][0]
+            back = np.zeros(batch)
+        true, states, actions = (np.concatenate([part[k] for part in parts]) for k in range(3))
         true_points = self.tool_points_batch(true)
         points = self._noise.points(true_points)
+        durations = back + self.move_duration(true[:, :-1], actions).sum(axis=1)
+        self.motion_time += float(durations.sum())
         return Rollouts(
             states=states,
             actions=actions,
@@ -484,7 +528,30 @@ class IiwaPositioning:
             true_states=true,
             true_tool_points=true_points,
             true_distances=np.linalg.norm(true_points - self.target_points, axis=-1).mean(axis=-1),
+            durations=durations,
         )
+
+    def _simulate(self, controller, noise: np.ndarray, true0: np.ndarray, sim: np.ndarray | None):
+        """``N`` rollouts from the true starts ``true0`` (N, n) (physics: their simulation
+        states ``sim``); the controller acts on the measured joints. Returns ``(true (N, T+1,
+        n), measured (N, T+1, n), actions (N, T, m), sim)``."""
+        batch, horizon, m = noise.shape
+        true = np.empty((batch, horizon + 1, self.state_dim))
+        measured = np.empty_like(true)
+        actions = np.empty((batch, horizon, m))
+        true[:, 0] = true0
+        measured[:, 0] = self._noise.joints(true0)
+        for t in range(horizon):
+            u = controller.act(t, np.ascontiguousarray(measured[:, t]), np.ascontiguousarray(noise[:, t]))
+            actions[:, t] = _finite_array(f"controller.act(t={t}) output", u, (batch, m))
+            command = self._noise.reached(actions[:, t])
+            if self.mode == "kinematic":
+                true[:, t + 1] = command
+            else:
+                assert sim is not None  # physics mode
+                sim, true[:, t + 1] = self._move(sim, true[:, t], command)
+            measured[:, t + 1] = self._noise.joints(true[:, t + 1])
+        return true, measured, actions, sim
 
     def close(self) -> None:
         """Stop the simulation threads (physics mode); the environment is unusable after."""
@@ -577,7 +644,8 @@ class IiwaPositioning:
             command: (B, n) commanded joint angles, degrees.
 
         The servo targets go from ``start`` to ``command`` in a straight line in joint space,
-        all joints arriving together at the speed limit of the slowest, then stay at
+        all joints arriving together at ``relative_velocity`` of the speed limit of the
+        slowest, then stay at
         ``command`` for ``settle_time``. Each arm is read after its own ramp plus settle time,
         so an arm's result does not depend on the rest of the batch.
 
@@ -585,7 +653,7 @@ class IiwaPositioning:
         """
         dt = self.model.opt.timestep
         delta = command - start
-        duration = np.max(np.abs(delta) / self.max_joint_speed, axis=1)
+        duration = np.max(np.abs(delta) / (self.max_joint_speed * self.relative_velocity), axis=1)
         # rounded first so that a ramp of exactly k steps is not made k + 1 by float error
         ramp_steps = np.ceil(np.round(duration / dt, 9)).astype(int)
         total_steps = ramp_steps + self._settle_steps
