@@ -11,7 +11,7 @@ use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
-use crate::validate::{check_finite, check_matrix, check_size, check_symmetric, check_vector};
+use crate::validate::{check_finite, check_matrix, check_result, check_size, check_symmetric, check_vector};
 
 /// `u_t ~ N(K_t x_t + k_t, S_t)` for `t = 0..T-1`.
 ///
@@ -103,8 +103,17 @@ impl LinearGaussian {
                 message: "not positive definite".into(),
             })?;
             let l = chol.l();
-            log_det_cov.push(2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
-            precision.push(symmetrize(chol.inverse()));
+            let log_det = 2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let inverse = symmetrize(chol.inverse());
+            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite())) {
+                return Err(CoreError::BadCovariance {
+                    name: "cov".into(),
+                    step: Some(t),
+                    message: "too close to singular: its inverse overflows float64".into(),
+                });
+            }
+            log_det_cov.push(log_det);
+            precision.push(inverse);
             sqrt_cov.push(l);
         }
         Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
@@ -256,12 +265,18 @@ impl LinearGaussian {
     /// `x` as the current joints; whether the envelope changed it.
     ///
     /// # Errors
-    /// `Envelope` (refused or empty box), `NonFinite` for NaN/Inf in `x` or the action.
+    /// `Envelope` (refused or empty box), `NonFinite` for NaN/Inf in `x` or `noise`,
+    /// `Overflow` for an action beyond float64 (inputs near 1e308).
     pub fn act(&self, t: usize, x: &[f64], noise: Option<&[f64]>, out: &mut [f64]) -> Result<bool> {
+        check_finite("x", x)?;
+        if let Some(noise) = noise {
+            check_finite("noise", noise)?;
+        }
         self.act_into(t, x, noise, out);
+        check_result("action", out.iter().copied())?;
         match &self.envelope {
             Some(e) => e.apply(out, x),
-            None => check_finite("u", out).map(|()| false),
+            None => Ok(false),
         }
     }
 
@@ -313,7 +328,29 @@ mod tests {
             Err(CoreError::BadCovariance { .. })
         ));
         let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
-        assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
+        assert!(matches!(
+            LinearGaussian::new(gains.clone(), offsets.clone(), vec![nan]),
+            Err(CoreError::NonFinite { .. })
+        ));
+        // Positive definite, but its inverse and log-determinant overflow float64.
+        let subnormal = DMatrix::identity(2, 2) * 1e-320;
+        let err = LinearGaussian::new(gains, offsets, vec![subnormal]).unwrap_err();
+        assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
+    }
+
+    #[test]
+    fn an_action_beyond_float64_is_an_overflow_error() {
+        let c = LinearGaussian::new(
+            vec![DMatrix::identity(2, 2) * 10.0],
+            vec![DVector::zeros(2)],
+            vec![DMatrix::identity(2, 2)],
+        )
+        .unwrap();
+        let mut u = [0.0; 2];
+        assert!(c.act(0, &[1.0, 2.0], None, &mut u).is_ok());
+        assert_eq!(u, [10.0, 20.0]);
+        assert!(matches!(c.act(0, &[1e308, 0.0], None, &mut u), Err(CoreError::Overflow { .. })));
+        assert!(matches!(c.act(0, &[f64::NAN, 0.0], None, &mut u), Err(CoreError::NonFinite { .. })));
     }
 
     #[test]

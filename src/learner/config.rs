@@ -153,6 +153,11 @@ pub fn random_seed() -> u64 {
     h.finish()
 }
 
+/// The smallest `cov_ini`: the precision of the exploration, down to the task model's reset to
+/// `1e-12 cov_ini`, stays finite in float64.
+const MIN_COV_INI: f64 = 1e-290;
+const _: () = assert!(1.0 / (super::task::RESET_FLOOR * MIN_COV_INI) < f64::MAX);
+
 /// The fixed settings of a learner.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -255,6 +260,12 @@ impl Config {
         check_size("horizon", &[self.horizon, m * (n + 3 * m + 1) + 1])?;
         check_size("n_samples", &[self.n_samples, self.horizon, m])?;
         check_positive("cov_ini", self.cov_ini)?;
+        if self.cov_ini < MIN_COV_INI {
+            return Err(invalid(
+                "cov_ini",
+                format!("expected at least {MIN_COV_INI:e} (its inverse must stay finite), got {:e}", self.cov_ini),
+            ));
+        }
         check_positive("epsilon", self.epsilon_ini)?;
         check_non_negative("ridge", self.ridge)?;
         if self.search_factors.is_empty() || self.search_factors.iter().any(|f| !(f.is_finite() && *f > 0.0)) {

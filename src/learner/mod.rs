@@ -37,7 +37,7 @@ use crate::kl::expected_cost;
 use crate::lqr::KlTerms;
 use crate::model::LocalModel;
 use crate::regression::{fit, fit_task, CostModel, Fit, TaskData};
-use crate::validate::{check_finite, check_positive, check_size};
+use crate::validate::{check_finite, check_positive, check_result, check_size};
 
 mod bounded;
 pub mod config;
@@ -267,7 +267,7 @@ impl Learner {
     }
 
     fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost();
+        let batch_cost = batch.mean_total_cost()?;
         let epsilon_before = self.epsilon;
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
@@ -290,7 +290,7 @@ impl Learner {
     }
 
     fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost();
+        let batch_cost = batch.mean_total_cost()?;
         let mut message = String::new();
         if let Some(mem) = &self.gps {
             let predicted = expected_cost(&mem.model, &mem.sampler)? - expected_cost(&mem.model, &mem.proposed)?;
@@ -315,7 +315,7 @@ impl Learner {
     }
 
     fn tell_line_search(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost();
+        let batch_cost = batch.mean_total_cost()?;
         let fitted = self.fit(batch, tool_points)?;
         let mut epsilons = Vec::with_capacity(self.config.search_factors.len() + 1);
         if self.epsilon < self.config.epsilon_ini && self.config.search_grow > 1.0 {
@@ -470,6 +470,7 @@ impl Learner {
             ));
         }
         check_finite("costs", costs)?;
+        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row)))?;
         if count == total {
             return Ok(true);
         }
@@ -501,6 +502,7 @@ impl Learner {
             return Err(shape_error("costs", expected, format!("{} values for C = {count}", costs.len())));
         }
         check_finite("costs", costs)?;
+        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row)))?;
         if let Some(task) = self.config.task_model() {
             let Some((states, points)) = rollouts else {
                 return Err(invalid(

@@ -53,6 +53,9 @@ impl Reference {
     }
 }
 
+/// The smallest exploration variance the reset sets, relative to `cov_ini`.
+pub(super) const RESET_FLOOR: f64 = 1e-12;
+
 /// `controller` with the exploration reset to `S = cov_ini min(1, d / d_ref)^2 I`, `d` the
 /// reference's final distance; `None` when the reset is disabled.
 ///
@@ -69,7 +72,7 @@ pub(super) fn reset_exploration(
     }
     let ratio = (reference.final_distance(task) / task.exploration_distance).min(1.0);
     // Never exactly zero: the covariance must stay positive definite.
-    let variance = (config.cov_ini * ratio * ratio).max(1e-12 * config.cov_ini);
+    let variance = (config.cov_ini * ratio * ratio).max(RESET_FLOOR * config.cov_ini);
     let m = controller.action_dim();
     LinearGaussian::new(
         controller.gains.clone(),
