@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
 use super::convert::{
-    as_array, check_shape, format_shape, from_state, matrices, stack_matrices, stack_vectors, vectors,
+    as_array, check_shape, format_shape, from_state, integer_arg, matrices, stack_matrices, stack_vectors, vectors,
 };
 use super::envelope::PySafetyEnvelope;
 use super::errors::value_error;
@@ -89,14 +89,16 @@ impl PyLinearGaussian {
     fn act<'py>(
         &self,
         py: Python<'py>,
-        t: i64,
+        t: &Bound<'py, PyAny>,
         x: &Bound<'py, PyAny>,
         noise: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let horizon = self.inner.horizon();
-        if t < 0 || t as usize >= horizon {
-            return Err(PyIndexError::new_err(format!("t: expected 0 <= t < T = {horizon}, got {t}")));
-        }
+        let index = integer_arg("t", t)?;
+        let t = match index.extract::<usize>() {
+            Ok(t) if t < horizon => t,
+            _ => return Err(PyIndexError::new_err(format!("t: expected 0 <= t < T = {horizon}, got {index}"))),
+        };
         let (n, m) = (self.inner.state_dim(), self.inner.action_dim());
         let x = as_array("x", x)?;
         let x = x.as_array();
@@ -124,7 +126,7 @@ impl PyLinearGaussian {
         let mut out = vec![0.0; batch * m];
         for b in 0..batch {
             let eps = noise.as_ref().map(|v| &v[b * m..(b + 1) * m]);
-            self.inner.act(t as usize, &xs[b * n..(b + 1) * n], eps, &mut out[b * m..(b + 1) * m])?;
+            self.inner.act(t, &xs[b * n..(b + 1) * n], eps, &mut out[b * m..(b + 1) * m])?;
         }
         let array = Array1::from_vec(out).into_pyarray(py);
         if single {

@@ -11,6 +11,7 @@ use numpy::{
     AllowTypeChange, IntoPyArray, PyArrayDescrMethods, PyArrayLikeDyn, PyArrayMethods, PyUntypedArray,
     PyUntypedArrayMethods,
 };
+use pyo3::exceptions::{PyException, PyMemoryError, PyTypeError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
@@ -30,15 +31,26 @@ pub(crate) fn as_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Arr
             .import("numpy")?
             .call_method1("asarray", (obj,))
             .and_then(|a| Ok(a.cast_into::<PyUntypedArray>()?))
-            .map_err(|_| value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj))))?,
+            .map_err(|err| not_an_array(name, obj, err))?,
     };
     let dtype = array.dtype();
     if !matches!(dtype.kind(), b'f' | b'i' | b'u' | b'b') {
         return Err(value_error(format!("{name}: expected an array of real numbers, got dtype {dtype}")));
     }
-    array
-        .extract::<Array<'py>>()
-        .map_err(|_| value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj))))
+    array.extract::<Array<'py>>().map_err(|err| not_an_array(name, obj, err))
+}
+
+/// The `ValueError` for an argument NumPy could not convert, with NumPy's error as its cause.
+/// An interrupt (`KeyboardInterrupt`) or an exhausted memory is not a bad argument: it passes
+/// unchanged.
+fn not_an_array(name: &str, obj: &Bound<'_, PyAny>, err: PyErr) -> PyErr {
+    let py = obj.py();
+    if !err.is_instance_of::<PyException>(py) || err.is_instance_of::<PyMemoryError>(py) {
+        return err;
+    }
+    let error = value_error(format!("{name}: expected an array of real numbers, got {}", type_name(obj)));
+    error.set_cause(py, Some(err));
+    error
 }
 
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
@@ -114,12 +126,31 @@ pub(crate) fn bounds_arg(obj: &Bound<'_, PyAny>, m: usize) -> PyResult<(Vec<f64>
     Ok((view.iter().step_by(2).copied().collect(), view.iter().skip(1).step_by(2).copied().collect()))
 }
 
-/// A count argument: an integer `>= at_least`, named in the error.
-pub(crate) fn count_arg(name: &str, value: i64, at_least: i64) -> PyResult<usize> {
-    if value < at_least {
+/// An integer argument (a Python or NumPy integer, anything with `__index__`) as a Python
+/// int, or a `TypeError` naming it.
+pub(crate) fn integer_arg<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyInt>> {
+    let index = obj.py().import("operator")?.call_method1("index", (obj,));
+    index
+        .and_then(|i| Ok(i.cast_into::<PyInt>()?))
+        .map_err(|_| PyTypeError::new_err(format!("{name}: expected an integer, got {}", type_name(obj))))
+}
+
+/// A count argument: an integer `>= at_least`, named in the error. A count beyond 64 bits is
+/// a `MemoryError` (the core checks smaller sizes against its allocation limit).
+pub(crate) fn count_arg(name: &str, obj: &Bound<'_, PyAny>, at_least: u64) -> PyResult<usize> {
+    let value = integer_arg(name, obj)?;
+    if value.lt(at_least)? {
         return Err(value_error(format!("{name}: expected an integer >= {at_least}, got {value}")));
     }
-    Ok(value as usize)
+    value
+        .extract::<usize>()
+        .map_err(|_| PyMemoryError::new_err(format!("{name}: {value} is more than the core allocates")))
+}
+
+/// A seed argument: an integer `0 <= seed < 2**64`, named in the error.
+pub(crate) fn seed_arg(obj: &Bound<'_, PyAny>) -> PyResult<u64> {
+    let value = integer_arg("seed", obj)?;
+    value.extract::<u64>().map_err(|_| value_error(format!("seed: expected an integer 0 <= seed < 2**64, got {value}")))
 }
 
 /// The `(T, rows, cols)` array as one matrix per step.
@@ -212,9 +243,19 @@ impl OwnedBatch {
     }
 }
 
-/// Plain Python values, lists, dicts and NumPy arrays as a JSON value.
-fn json_value(obj: &Bound<'_, PyAny>) -> PyResult<serde_json::Value> {
+/// How deeply a state may nest lists and dicts (a learner's state nests about 8 levels): a
+/// deeper or self-containing value is refused instead of recursing until the stack overflows.
+const MAX_STATE_DEPTH: usize = 64;
+
+/// Plain Python values, lists, dicts and NumPy arrays as a JSON value, at most `depth` levels
+/// deep.
+fn json_value(obj: &Bound<'_, PyAny>, depth: usize) -> PyResult<serde_json::Value> {
     use serde_json::Value;
+    let Some(depth) = depth.checked_sub(1) else {
+        return Err(value_error(format!(
+            "state: nested deeper than {MAX_STATE_DEPTH} levels (or contains itself); not a saved state"
+        )));
+    };
     if obj.is_none() {
         return Ok(Value::Null);
     }
@@ -240,16 +281,16 @@ fn json_value(obj: &Bound<'_, PyAny>) -> PyResult<serde_json::Value> {
         let mut map = serde_json::Map::with_capacity(dict.len());
         for (key, value) in dict.iter() {
             let key = key.extract::<String>().map_err(|_| value_error("state: expected string keys"))?;
-            map.insert(key, json_value(&value)?);
+            map.insert(key, json_value(&value, depth)?);
         }
         return Ok(Value::Object(map));
     }
     if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        return obj.try_iter()?.map(|item| json_value(&item?)).collect::<PyResult<Vec<_>>>().map(Value::Array);
+        return obj.try_iter()?.map(|item| json_value(&item?, depth)).collect::<PyResult<Vec<_>>>().map(Value::Array);
     }
     if obj.hasattr("tolist")? {
         // NumPy arrays and scalars (a state read back from an older run log holds arrays).
-        return json_value(&obj.call_method0("tolist")?);
+        return json_value(&obj.call_method0("tolist")?, depth);
     }
     Err(value_error(format!("state: expected plain values, lists and dicts, got {}", type_name(obj))))
 }
@@ -264,7 +305,7 @@ pub(crate) fn py_json<'py>(py: Python<'py>, json: &str) -> PyResult<Bound<'py, P
 pub(crate) fn from_state<T: serde::de::DeserializeOwned>(obj: &Bound<'_, PyAny>) -> PyResult<T> {
     let parsed = match obj.cast::<PyString>() {
         Ok(text) => serde_json::from_str(text.to_str()?),
-        Err(_) => serde_json::from_value(json_value(obj)?),
+        Err(_) => serde_json::from_value(json_value(obj, MAX_STATE_DEPTH)?),
     };
     parsed.map_err(|e| value_error(format!("state: {e}")))
 }

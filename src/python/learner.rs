@@ -10,7 +10,7 @@ use pyo3::types::{PyDict, PyTuple};
 
 use super::controller::PyLinearGaussian;
 use super::convert::{
-    as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, shaped_array, vector_arg,
+    as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, seed_arg, shaped_array, vector_arg,
     vector_array, OwnedBatch,
 };
 use super::envelope::PySafetyEnvelope;
@@ -141,13 +141,13 @@ impl PyLearner {
     #[allow(clippy::too_many_arguments)]
     fn new(
         x0: &Bound<'_, PyAny>,
-        horizon: Option<i64>,
-        n_samples: Option<i64>,
+        horizon: Option<&Bound<'_, PyAny>>,
+        n_samples: Option<&Bound<'_, PyAny>>,
         cov_ini: f64,
         epsilon: f64,
         step_rule: &str,
         cost_model: &str,
-        seed: Option<i64>,
+        seed: Option<&Bound<'_, PyAny>>,
         u0: Option<&Bound<'_, PyAny>>,
         ridge: f64,
         psd: bool,
@@ -198,7 +198,7 @@ impl PyLearner {
             config = config.with_envelope(e.get().inner.clone());
         }
         config.seed = match seed {
-            Some(s) => count_arg("seed", s, 0)? as u64,
+            Some(s) => seed_arg(s)?,
             None => random_seed(),
         };
         Ok(Self { inner: Mutex::new(Learner::new(config)?) })
@@ -347,7 +347,7 @@ impl PyLearner {
     /// Standard normal noise (count, T, m) for a batch, reproducible from the seed (count
     /// defaults to n_samples); each call draws a new, independent block.
     #[pyo3(signature = (count = None))]
-    fn sample_noise<'py>(&self, py: Python<'py>, count: Option<i64>) -> PyResult<Bound<'py, PyAny>> {
+    fn sample_noise<'py>(&self, py: Python<'py>, count: Option<&Bound<'py, PyAny>>) -> PyResult<Bound<'py, PyAny>> {
         let mut learner = self.lock(py);
         let count = match count {
             Some(c) => count_arg("count", c, 0)?,
