@@ -7,10 +7,17 @@ Protocol: roll out ``learner.controller`` with ``learner.sample_noise()`` (N, T,
 """
 
 import copy
+import json
+import os
+import pathlib
 import pickle
+import re
+import tempfile
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import ilqg_rs
 
@@ -526,3 +533,128 @@ def test_pickle_and_save_keep_the_bounds(tmp_path):
     loaded = ilqg_rs.Learner.load(tmp_path / "learner.json")
     assert loaded == learner
     np.testing.assert_array_equal(loaded.bounds, limits)
+
+
+# ---------------------------------------------------------------------------------------------
+# loading hostile files, saving without tearing
+# ---------------------------------------------------------------------------------------------
+
+
+def saved_document(tmp_path) -> dict:
+    learner = make("line_search")
+    iterate(learner)
+    X, U, C = rollout(learner.controller, learner.sample_noise(), N)
+    learner.tell(X, U, C)  # candidates pending: every part of the state present
+    path = tmp_path / "saved.json"
+    learner.save(path)
+    return json.loads(path.read_text())
+
+
+def without(mapping: dict, key: str) -> dict:
+    return {k: v for k, v in mapping.items() if k != key}
+
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        (b"", "not JSON (Expecting value at line 1, column 1)"),
+        (b"\xff\xfe{}", "not UTF-8 text (byte 0)"),
+        (b"[" * 100_000, "nested too deeply"),
+        (b"[1, 2]", "expected a JSON object, got list"),
+        (b'"text"', "expected a JSON object, got str"),
+        (b'{"format": "something else"}', "'format' is 'something else', expected 'ilqg_rs.Learner'"),
+        (lambda d: without(d, "state"), "missing ['state']"),
+        (lambda d: without(d, "format"), "'format' is None"),
+        (lambda d: {**d, "extra": 1}, "unknown entries ['extra']"),
+        (lambda d: {**d, "state": [1]}, "'state' is list, expected a JSON object"),
+        (lambda d: {**d, "state": None}, "'state' is NoneType"),
+        (lambda d: {**d, "state": {"__array__": [1], "shape": [2]}}, "a tagged array of shape [2] holds 1 numbers"),
+        (lambda d: {**d, "state": {"__array__": ["a"], "shape": [1]}}, "a tagged array holds numbers"),
+        (lambda d: {**d, "state": {"__array__": [1]}}, "a tagged array has the keys"),
+        (lambda d: {**d, "state": {"__array__": [1], "shape": "1"}}, "shape is a list of sizes"),
+        (
+            lambda d: {**d, "state": without(d["state"], "config")},
+            "holds no valid learner: state: missing field `config`",
+        ),
+        (lambda d: {**d, "state": {**d["state"], "epsilon": -5}}, "state: epsilon: expected a positive finite number"),
+        (lambda d: {**d, "state": {**d["state"], "baseline_cost": float("nan")}}, "state: contains a non-finite"),
+        (lambda d: {**d, "state": {**d["state"], "iteration": "1"}}, 'invalid type: string "1"'),
+        (lambda d: {**d, "state": {**d["state"], "version": 7}}, "state: version 7 is not supported"),
+        (lambda d: {**d, "state": {**d["state"], "eta": 0.0}}, "state: eta: expected a positive finite number"),
+    ],
+)
+def test_loading_a_malformed_file_is_a_value_error_naming_it(tmp_path, content, fragment):
+    path = tmp_path / "learner.json"
+    if callable(content):
+        path.write_text(json.dumps(content(saved_document(tmp_path))))
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ValueError, match=f"^path: '{re.escape(str(path))}'") as info:
+        ilqg_rs.Learner.load(path)
+    assert fragment in str(info.value)
+
+
+def test_loading_a_missing_file_is_an_os_error(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        ilqg_rs.Learner.load(tmp_path / "none.json")
+
+
+def test_every_truncation_of_a_saved_file_is_refused(tmp_path):
+    """A file cut anywhere (a copy interrupted, a full disk) is a ValueError naming it."""
+    learner = make("line_search")
+    iterate(learner)
+    whole = tmp_path / "whole.json"
+    learner.save(whole)
+    data = whole.read_bytes()
+    cut = tmp_path / "cut.json"
+    for end in range(0, len(data) - 1, max(1, len(data) // 400)):
+        cut.write_bytes(data[:end])
+        with pytest.raises(ValueError, match=r"^path: .* is not a saved ilqg_rs.Learner: not JSON"):
+            ilqg_rs.Learner.load(cut)
+    cut.write_bytes(data[:-1])  # without the closing brace
+    with pytest.raises(ValueError, match="not JSON"):
+        ilqg_rs.Learner.load(cut)
+    assert ilqg_rs.Learner.load(whole) == learner
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(data=st.data())
+def test_a_saved_file_with_bytes_changed_loads_as_a_learner_or_is_refused(data):
+    """Any byte changed anywhere: a ValueError naming the file, or a learner that works."""
+    with tempfile.TemporaryDirectory() as directory:
+        path = pathlib.Path(directory) / "learner.json"
+        make("line_search").save(path)
+        raw = bytearray(path.read_bytes())
+        for _ in range(data.draw(st.integers(1, 4))):
+            raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+        path.write_bytes(raw)
+        try:
+            loaded = ilqg_rs.Learner.load(path)
+        except ValueError as error:
+            assert str(error).startswith(f"path: {str(path)!r}"), error
+            return
+        # Whatever it holds (a digit changed gives another learner), it is a valid one.
+        assert copy.deepcopy(loaded) == loaded
+        noise = loaded.sample_noise()
+        assert noise.shape == (loaded.n_samples, loaded.horizon, loaded.action_dim)
+        assert np.all(np.isfinite(noise)) and np.all(np.isfinite(loaded.controller.cov))
+
+
+def test_an_interrupted_save_leaves_the_previous_file(tmp_path, monkeypatch):
+    path = tmp_path / "learner.json"
+    first = make("line_search")
+    first.save(path)
+    second = make("line_search", seed=9)
+    iterate(second)
+
+    def fail(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(KeyboardInterrupt):
+        second.save(path)
+    monkeypatch.undo()
+    assert ilqg_rs.Learner.load(path) == first
+    assert [p.name for p in tmp_path.iterdir()] == ["learner.json"]  # no temporary left
+    second.save(path)
+    assert ilqg_rs.Learner.load(path) == second

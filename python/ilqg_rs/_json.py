@@ -37,14 +37,34 @@ def to_json(value: Any) -> Any:
 
 
 def from_json(value: Any) -> Any:
-    """The inverse of :func:`to_json`: tagged arrays become float64 arrays of their shape."""
+    """The inverse of :func:`to_json`: tagged arrays become float64 arrays of their shape.
+
+    Raises:
+        ValueError: a tagged array that is not one (other keys, a shape that is not a list of
+            sizes, values that are not numbers or do not fill the shape).
+    """
     if isinstance(value, dict):
         if _ARRAY in value:
-            return np.asarray(value[_ARRAY], dtype=np.float64).reshape(value["shape"])
+            return _array(value)
         return {key: from_json(item) for key, item in value.items()}
     if isinstance(value, list):
         return [from_json(item) for item in value]
     return value
+
+
+def _array(tagged: dict[str, Any]) -> np.ndarray:
+    if set(tagged) != {_ARRAY, "shape"}:
+        raise ValueError(f"a tagged array has the keys {_ARRAY!r} and 'shape', got {sorted(tagged)}")
+    shape = tagged["shape"]
+    if not (isinstance(shape, list) and all(type(size) is int and size >= 0 for size in shape)):
+        raise ValueError(f"a tagged array's shape is a list of sizes, got {shape!r}")
+    try:
+        array = np.asarray(tagged[_ARRAY], dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"a tagged array holds numbers: {error}") from None
+    if array.size != math.prod(shape):
+        raise ValueError(f"a tagged array of shape {shape} holds {array.size} numbers")
+    return array.reshape(shape)
 
 
 def json_default(value: Any) -> Any:

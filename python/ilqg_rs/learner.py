@@ -2,13 +2,16 @@
 
 The iteration itself lives in Rust (``ilqg_rs._core.Learner``); this subclass adds what
 belongs to Python: files. A saved learner is a JSON document of plain numbers (exact: Python
-writes floats with round-trip precision), versioned, safe to load, readable by eye.
+writes floats with round-trip precision), versioned, safe to load, readable by eye. Saving
+replaces the file at once (a crash while writing leaves the previous one); loading checks
+every field and refuses anything else with a ``ValueError`` naming the file.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from typing import Any
 
 from ilqg_rs import _core
 from ilqg_rs._json import from_json, to_json
@@ -68,23 +71,76 @@ class Learner(_core.Learner):
     """
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Writes the whole learner state to ``path`` (JSON)."""
-        document = {"format": _FORMAT, "state": to_json(self.__getstate__())}
-        with open(path, "w", encoding="utf-8") as handle:
-            json.dump(document, handle)
+        """Writes the whole learner state to ``path`` (JSON).
+
+        The document goes to a temporary file next to ``path`` that then replaces it: an
+        interrupted save leaves the previous file (or none), never a torn one.
+        """
+        text = json.dumps({"format": _FORMAT, "state": to_json(self.__getstate__())}, allow_nan=False)
+        temporary = f"{os.fspath(path)}.{os.getpid()}.tmp"
+        try:
+            with open(temporary, "w", encoding="utf-8") as handle:
+                handle.write(text)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(temporary, path)
+        except BaseException:
+            if os.path.exists(temporary):
+                os.unlink(temporary)
+            raise
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Learner:
-        """Reads a learner written by ``save``.
+        """Reads a learner written by ``save``; every field is checked.
 
         Raises:
-            ValueError: the file is not a saved learner, or its state version is unknown.
+            OSError: the file cannot be read (``FileNotFoundError``, ...).
+            ValueError: the file is not a saved learner (not UTF-8, not JSON, another
+                format, missing or unknown entries) or its state is not a valid one (an
+                unknown version, a bad field, parts that disagree): the message names the
+                file and what is wrong.
         """
-        with open(path, encoding="utf-8") as handle:
-            document = json.load(handle)
-        if not isinstance(document, dict) or document.get("format") != _FORMAT:
-            raise ValueError(f"path: {os.fspath(path)!r} is not a saved ilqg_rs.Learner")
-        state = from_json(document["state"])
-        learner = cls.__new__(cls, state["config"]["x0"])
-        learner.__setstate__(state)
+        state = _read_state(path)
+        learner = cls.__new__(cls, [0.0])  # every field, x0 included, comes from the state
+        try:
+            learner.__setstate__(state)
+        except ValueError as error:
+            raise ValueError(f"path: {os.fspath(path)!r} holds no valid learner: {error}") from None
         return learner
+
+
+def _read_state(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``state`` of a saved learner's document, or a ``ValueError`` naming the file."""
+    name = os.fspath(path)
+
+    def refuse(reason: str) -> ValueError:
+        return ValueError(f"path: {name!r} is not a saved ilqg_rs.Learner: {reason}")
+
+    with open(path, "rb") as handle:
+        data = handle.read()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise refuse(f"not UTF-8 text (byte {error.start})") from None
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise refuse(f"not JSON ({error.msg} at line {error.lineno}, column {error.colno})") from None
+    except RecursionError:
+        raise refuse("nested too deeply") from None
+    if not isinstance(document, dict):
+        raise refuse(f"expected a JSON object, got {type(document).__name__}")
+    if document.get("format") != _FORMAT:
+        raise refuse(f"'format' is {document.get('format')!r}, expected {_FORMAT!r}")
+    if set(document) != {"format", "state"}:
+        missing, unknown = {"format", "state"} - set(document), set(document) - {"format", "state"}
+        raise refuse(f"missing {sorted(missing)}" if missing else f"unknown entries {sorted(unknown)}")
+    try:
+        state = from_json(document["state"])
+    except ValueError as error:
+        raise refuse(str(error)) from None
+    except RecursionError:
+        raise refuse("nested too deeply") from None
+    if not isinstance(state, dict):
+        raise refuse(f"'state' is {type(state).__name__}, expected a JSON object")
+    return state
