@@ -166,17 +166,19 @@ def test_resume_skips_completed_runs(tmp_path):
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[:2]) + "\n" + lines[3][: len(lines[3]) // 2])
     more = CountingExecutor(2)
-    grown = study.run(
-        {**SMALL, "epsilon": [1e3, 1e4]},
-        seeds=2,
-        situations=("S",),
-        executor=more,
-        path=path,
-        fixed=FIXED,
-        progress=False,
-    )
+    with pytest.warns(study.ResultsFileWarning, match="line 3: an incomplete last line"):
+        grown = study.run(
+            {**SMALL, "epsilon": [1e3, 1e4]},
+            seeds=2,
+            situations=("S",),
+            executor=more,
+            path=path,
+            fixed=FIXED,
+            progress=False,
+        )
     assert more.calls == 8 - 2
     assert len(grown) == 8
+    assert len(study.load(path)) == 8  # the torn line was cut off, no warning now
     assert_same_rows(grown[grown["epsilon"] == 1e4].reset_index(drop=True), frame)
     for pool in (first, again, more):
         pool.shutdown()

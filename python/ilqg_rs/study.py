@@ -17,6 +17,11 @@ builds the environment and an :class:`ilqg_rs.Learner` from plain parameters and
 Runs go through any ``concurrent.futures.Executor`` (a process pool over all cores by default)
 or a Dask ``distributed.Client``. Rows are appended to a JSON-lines file as each run ends, so
 an interrupted study resumes where it stopped; a run that raises becomes a row with its error.
+The file is read back line by line and every line checked: a line that is not a finished
+run's row (torn, not JSON, of the wrong shape, types or parameters) is reported with a
+:class:`ResultsFileWarning` and its run counts as not done. Parameter values are plain values
+(numbers, strings, booleans, None, lists and dicts of them), so that the file holds them
+exactly; anything else is refused up front.
 
 Rendering lives in :mod:`ilqg_rs.tables`, re-exported here: :func:`table_i` is the paper's
 Table I (per ``cov_ini`` block, rows ``v`` x ``epsilon``, columns ``alpha``), :func:`to_markdown`
@@ -33,7 +38,9 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import time
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -49,6 +56,8 @@ __all__ = [
     "PAPER_CHOICE",
     "PAPER_GRID",
     "RESULT_COLUMNS",
+    "ResultsFileWarning",
+    "check_row",
     "count_converged",
     "expand",
     "load",
@@ -87,6 +96,11 @@ RESULT_COLUMNS = (
 
 _LEARN_PARAMETERS = ("v", "alpha", "tolerance", "max_iterations")
 _RESERVED = ("situation", "seed")
+
+
+class ResultsFileWarning(UserWarning):
+    """A line of a study's results file that is not a finished run's row: it is skipped, and
+    its run counts as not done (``run`` runs it again)."""
 
 
 def _learner_parameters() -> tuple[str, ...]:
@@ -135,7 +149,10 @@ def expand(
 
     Raises:
         ValueError: an unknown parameter name, ``situation``/``seed`` in the grid, a name in
-            both ``grid`` and ``fixed``, or an empty list of values.
+            both ``grid`` and ``fixed``, an empty list of values, or a NaN or infinite value.
+        TypeError: a value the results file cannot hold exactly (anything but numbers,
+            strings, booleans, None, real arrays, and lists, tuples and dicts of them; e.g. a
+            ``SafetyEnvelope``).
     """
     fixed = dict(fixed or {})
     grid = {
@@ -149,6 +166,10 @@ def expand(
     for name, values in grid.items():
         if not values:
             raise ValueError(f"grid: {name!r} has no values")
+        for value in values:
+            _check_value("grid", name, value)
+    for name, value in fixed.items():
+        _check_value("fixed", name, value)
     seeds = list(range(seeds)) if isinstance(seeds, (int, np.integer)) else [int(s) for s in seeds]
     situations = [situations] if isinstance(situations, str) else list(situations)
     if not seeds or not situations:
@@ -160,6 +181,42 @@ def expand(
             for seed in seeds:
                 specs.append({"situation": situation, "seed": seed, **fixed, **dict(zip(names, point, strict=True))})
     return specs
+
+
+def _check_value(argument: str, name: str, value: Any, _depth: int = 0) -> None:
+    """A parameter value the results file holds exactly, or a TypeError/ValueError naming it."""
+
+    def refuse(why: str, error: type[Exception] = TypeError) -> Exception:
+        return error(f"{argument}: {name!r} = {value!r}: {why}")
+
+    if value is None or isinstance(value, (bool, str, int, np.bool_, np.integer)):
+        return
+    if isinstance(value, (float, np.floating)):
+        if not math.isfinite(value):
+            raise refuse("the results file (JSON) has no NaN or infinity", ValueError)
+        return
+    if _depth > 32:
+        raise refuse("nested too deeply")
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise refuse(f"expected an array of real numbers, got dtype {value.dtype}")
+        if not np.all(np.isfinite(value)):
+            raise refuse("the results file (JSON) has no NaN or infinity", ValueError)
+        return
+    if isinstance(value, (list, tuple)):
+        for item in value:
+            _check_value(argument, name, item, _depth + 1)
+        return
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise refuse(f"dict keys are strings in the results file, got {type(key).__name__}")
+            _check_value(argument, name, item, _depth + 1)
+        return
+    raise refuse(
+        f"a {type(value).__name__} cannot be written to the results file; expected numbers, strings, "
+        "booleans, None, real arrays, or lists and dicts of them"
+    )
 
 
 def _key_value(value: Any) -> Any:
@@ -241,30 +298,149 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """The rows of a study file (JSON lines); a truncated last line (a study killed while
-    writing) is ignored."""
-    rows: list[dict[str, Any]] = []
-    path = Path(path)
+    """The rows of a study file (JSON lines), in file order; a missing file has none.
+
+    Every line is checked (:func:`check_row`); a line that is not a finished run's row (a
+    torn last line of a study killed while writing, bytes that are not UTF-8, not JSON, a
+    JSON list, missing or mistyped columns, parameters that disagree with the key) is
+    reported with a :class:`ResultsFileWarning` naming the file and the line, and skipped.
+    """
+    return _read(Path(path))[0]
+
+
+def _read(path: Path) -> tuple[list[dict[str, Any]], int | None, bool]:
+    """The valid rows; where the last line starts when it lacks its newline (None when the
+    file ends with one); whether that line is a valid row. Warns for each bad line."""
     if not path.exists():
-        return rows
-    with path.open(encoding="utf-8") as handle:
-        for line in handle:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return rows
+        return [], None, False
+    data = path.read_bytes()
+    rows: list[dict[str, Any]] = []
+    start, unterminated, valid = 0, None, False
+    for number, raw in enumerate(data.split(b"\n"), start=1):
+        last = start + len(raw) == len(data)
+        row, reason = _parse_line(raw, last)
+        if row is not None:
+            rows.append(row)
+        elif reason is not None:
+            warnings.warn(
+                f"study file {str(path)!r} line {number}: {reason}; skipped, its run counts as not done",
+                ResultsFileWarning,
+                stacklevel=3,
+            )
+        if last and raw:
+            unterminated, valid = start, row is not None
+        start += len(raw) + 1
+    return rows, unterminated, valid
+
+
+class _NonFinite(ValueError):
+    pass
+
+
+def _refuse_constant(name: str) -> Any:
+    raise _NonFinite(f"holds {name} (rows hold finite numbers)")
+
+
+def _parse_line(raw: bytes, last: bool) -> tuple[dict[str, Any] | None, str | None]:
+    """One line of a results file: ``(row, None)`` for a valid row, ``(None, reason)`` for a
+    bad line, ``(None, None)`` for a blank one."""
+    try:
+        line = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        return None, f"not UTF-8 text (byte {error.start})"
+    if not line.strip():
+        return None, None
+    try:
+        row = json.loads(line, parse_constant=_refuse_constant)
+    except _NonFinite as error:
+        return None, str(error)
+    except json.JSONDecodeError:
+        return None, "an incomplete last line (the study stopped while writing it)" if last else "not JSON"
+    except RecursionError:
+        return None, "nested too deeply"
+    reason = check_row(row)
+    return (None, reason) if reason else (row, None)
+
+
+def _is_count(value: Any) -> bool:
+    return type(value) is int and value >= 0
+
+
+def _is_distance(value: Any) -> bool:
+    return type(value) in (int, float) and math.isfinite(value) and value >= 0
+
+
+def check_row(row: Any) -> str | None:
+    """What is wrong with ``row`` as a line of a results file, or None for a finished run's
+    row: a JSON object with the run's ``key`` (which its parameters must give again) and
+    every column of :data:`RESULT_COLUMNS` of the right type, consistent with each other."""
+    if not isinstance(row, dict):
+        return f"expected a JSON object, got {'a list' if isinstance(row, list) else type(row).__name__}"
+    missing = [name for name in ("key", *_RESERVED, *RESULT_COLUMNS) if name not in row]
+    if missing:
+        return f"missing {missing}"
+    if not isinstance(row["key"], str):
+        return "'key' is not a string"
+    parameters = {name: value for name, value in row.items() if name != "key" and name not in RESULT_COLUMNS}
+    if run_key(parameters) != row["key"]:
+        return "its parameters do not give its key"
+    checks = {
+        "converged": lambda v: isinstance(v, bool),
+        "iterations": lambda v: v is None or _is_count(v),
+        "iterations_run": lambda v: v is None or _is_count(v),
+        "initial_distance": lambda v: v is None or _is_distance(v),
+        "final_distance": lambda v: v is None or _is_distance(v),
+        "best_distance": lambda v: v is None or _is_distance(v),
+        "rollouts": lambda v: v is None or _is_count(v),
+        "wall_time": _is_distance,
+        "curve": lambda v: v is None or (isinstance(v, list) and all(_is_distance(d) for d in v)),
+        "error": lambda v: v is None or isinstance(v, str),
+    }
+    for name, valid in checks.items():
+        if not valid(row[name]):
+            return f"{name!r} is {row[name]!r}"
+    if row["error"] is not None:
+        return "an error row that says converged" if row["converged"] else None
+    outcome = ("iterations_run", "initial_distance", "final_distance", "best_distance", "rollouts", "curve")
+    empty = [name for name in outcome if row[name] is None]
+    if empty:
+        return f"a finished run without {empty}"
+    if len(row["curve"]) != row["iterations_run"] + 1:
+        return f"'curve' has {len(row['curve'])} distances for {row['iterations_run']} iterations"
+    if (row["iterations"] is None) == row["converged"]:
+        return "'iterations' disagrees with 'converged'"
+    return None
+
+
+def _main_is_importable() -> bool:
+    """Whether worker processes can set up the ``__main__`` module: it was run with ``-m``,
+    from a file that exists, or has no file at all (an interactive session, a notebook,
+    ``python -c``). A script read from standard input (``python - < script.py``) has the file
+    ``<stdin>``, which a worker cannot run."""
+    main = sys.modules.get("__main__")
+    if main is None or getattr(getattr(main, "__spec__", None), "name", None):
+        return True
+    file = getattr(main, "__file__", None)
+    if file is None:
+        return True
+    origin = multiprocessing.process.ORIGINAL_DIR  # type: ignore[attr-defined]
+    return os.path.isfile(os.path.join(origin, file) if origin and not os.path.isabs(file) else file)
 
 
 def _default_executor(max_workers: int | None) -> cf.Executor:
+    workers = max_workers or os.cpu_count() or 1
+    if not _main_is_importable():
+        warnings.warn(
+            "study.run: worker processes cannot import the main module (a script read from standard "
+            "input?); the runs go to threads of this process instead. Run the script from a file, or "
+            "pass executor=..., for processes.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return cf.ThreadPoolExecutor(max_workers=workers)
     # forkserver/spawn: no fork() of a multi-threaded parent (Rust, MuJoCo, Jupyter threads).
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    return cf.ProcessPoolExecutor(
-        max_workers=max_workers or os.cpu_count() or 1, mp_context=multiprocessing.get_context(method)
-    )
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method))
 
 
 def _as_executor(executor: Any) -> cf.Executor:
@@ -313,9 +489,13 @@ def run(
         situations: ``"S"``, ``"R"`` (``IiwaPositioning.situation``).
         executor: a ``concurrent.futures.Executor`` (thread or process pool, a Dask
             ``client.get_executor()``) or a Dask ``distributed.Client``; None: a process pool
-            of ``max_workers`` (default all cores), shut down at the end.
+            of ``max_workers`` (default all cores), shut down at the end; a thread pool, with
+            a ``RuntimeWarning``, when worker processes could not import the main module (a
+            script read from standard input).
         path: a JSON-lines file; each finished run is appended at once, and the runs already
-            in the file are not run again (resume). None: nothing is written.
+            in the file are not run again (resume). Each line is checked: a bad one is
+            reported (:class:`ResultsFileWarning`) and its run run again; a torn last line is
+            cut off before the first new row is appended. None: nothing is written.
         fixed: parameters shared by all runs, recorded in every row (e.g. ``{"mode":
             "kinematic"}``).
         max_workers: the default pool's size.
@@ -331,7 +511,8 @@ def run(
 
     Raises:
         ValueError: a bad grid (see :func:`expand`).
-        TypeError: an executor of another kind.
+        TypeError: an executor of another kind, or a parameter value the results file cannot
+            hold (see :func:`expand`).
     """
     specs = expand(grid, seeds=seeds, situations=situations, fixed=fixed)
     keys = [run_key(spec) for spec in specs]
@@ -341,13 +522,15 @@ def run(
     columns = parameters + list(_RESERVED) + list(RESULT_COLUMNS)
 
     done: dict[str, dict[str, Any]] = {}
+    unterminated, complete = None, False
     if path is not None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         wanted = set(keys)
-        for row in load(path):
-            key = row.get("key")
-            if key in wanted and not (retry_errors and row.get("error")):
+        rows, unterminated, complete = _read(path)
+        for row in rows:
+            key = row["key"]
+            if key in wanted and not (retry_errors and row["error"]):
                 done[key] = row
     todo = [(key, spec) for key, spec in zip(keys, specs, strict=True) if key not in done]
 
@@ -359,7 +542,13 @@ def run(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(specs), initial=len(done), desc="study", unit="run")
-    handle = path.open("a", encoding="utf-8") if path is not None and todo else None
+    handle = None
+    if path is not None and todo:
+        if unterminated is not None and not complete:
+            os.truncate(path, unterminated)  # the torn last line (reported above): its run is run again
+        handle = path.open("a", encoding="utf-8")
+        if unterminated is not None and complete:
+            handle.write("\n")  # a valid last line without its newline
     futures: dict[cf.Future, tuple[str, dict[str, Any]]] = {}
     try:
         for key, spec in todo:
