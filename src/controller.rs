@@ -7,7 +7,7 @@ use nalgebra::{Cholesky, DMatrix, DVector};
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
+use crate::dense::{lower_inverse, mul_into, mul_tr_into, symmetrize, tr_mul_into};
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
@@ -105,11 +105,13 @@ impl LinearGaussian {
             let l = chol.l();
             let log_det = 2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
             let inverse = symmetrize(chol.inverse());
-            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite())) {
+            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite()) && parts_agree(s, &l, &inverse, log_det))
+            {
                 return Err(CoreError::BadCovariance {
                     name: "cov".into(),
                     step: Some(t),
-                    message: "too close to singular: its inverse overflows float64".into(),
+                    message: "too close to singular for float64 (its inverse overflows or does not reproduce it)"
+                        .into(),
                 });
             }
             log_det_cov.push(log_det);
@@ -122,29 +124,41 @@ impl LinearGaussian {
     /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
     /// `S = L^-T L^-1`, `A = L^-T` (upper triangular), no second factorisation; the precision
     /// is `Q_uu` itself.
+    ///
+    /// # Errors
+    /// The first step whose parts do not agree to the accuracy [`Self::from_parts`] checks
+    /// (`Q_uu` so ill-conditioned that its inverse is meaningless in float64): such a
+    /// controller would not read back.
     pub(crate) fn from_precision_factors(
         gains: Vec<DMatrix<f64>>,
         offsets: Vec<DVector<f64>>,
         factors: Vec<(DMatrix<f64>, Cholesky<f64, nalgebra::Dyn>)>,
-    ) -> Self {
+    ) -> std::result::Result<Self, usize> {
         let horizon = factors.len();
         let mut cov = Vec::with_capacity(horizon);
         let mut sqrt_cov = Vec::with_capacity(horizon);
         let mut precision = Vec::with_capacity(horizon);
         let mut log_det_cov = Vec::with_capacity(horizon);
-        for (q_uu, chol) in factors {
+        for (t, (q_uu, chol)) in factors.into_iter().enumerate() {
             let l = chol.l();
             let m = l.nrows();
             // L^-1 by triangular solves; the factor is invertible (positive diagonal).
             let a = DMatrix::from_column_slice(m, m, &lower_inverse(m, l.as_slice())).transpose();
             let mut s = DMatrix::zeros(m, m);
             mul_tr_into(&a, &a, &mut s);
-            cov.push(symmetrize(s));
-            log_det_cov.push(-2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
+            let s = symmetrize(s);
+            let log_det = -2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            // S = A A', A triangular and the log-determinant agree by construction; rounding
+            // can only break A' P A = I.
+            if !inverse_reproduces(&a, &q_uu) {
+                return Err(t);
+            }
+            cov.push(s);
+            log_det_cov.push(log_det);
             precision.push(q_uu);
             sqrt_cov.push(a);
         }
-        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
+        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
     }
 
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
@@ -189,17 +203,7 @@ impl LinearGaussian {
             check_matrix("precision", Some(t), &precision[t], m, m)?;
             check_symmetric("cov", Some(t), &cov[t])?;
             check_symmetric("precision", Some(t), &precision[t])?;
-            let a = &sqrt_cov[t];
-            let factor_error = (a * a.transpose() - &cov[t]).amax() / cov[t].amax().max(1e-300);
-            let inverse_error = (a.transpose() * &precision[t] * a - DMatrix::identity(m, m)).amax();
-            let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
-            let triangular =
-                (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
-            if !(factor_error <= 1e-6
-                && inverse_error <= 1e-4
-                && triangular
-                && (log_det - log_det_cov[t]).abs() <= 1e-6 * (1.0 + log_det.abs()))
-            {
+            if !parts_agree(&cov[t], &sqrt_cov[t], &precision[t], log_det_cov[t]) {
                 return Err(invalid_factor(t));
             }
         }
@@ -301,6 +305,32 @@ impl LinearGaussian {
     }
 }
 
+/// Whether one step's parts agree: `A A' = S` (relative to `|S|`) and `log det S = 2 sum log
+/// |A_ii|` to 1e-6, `A' P A = I` to 1e-4 (its rounding grows with the condition number), `A`
+/// triangular. [`LinearGaussian::from_parts`] checks it on reading; every constructor checks it
+/// too, so that whatever the core builds reads back.
+fn parts_agree(cov: &DMatrix<f64>, a: &DMatrix<f64>, precision: &DMatrix<f64>, log_det_cov: f64) -> bool {
+    let m = a.nrows();
+    let factor_error = (a * a.transpose() - cov).amax() / cov.amax().max(1e-300);
+    let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
+    let triangular =
+        (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
+    factor_error <= 1e-6
+        && inverse_reproduces(a, precision)
+        && triangular
+        && (log_det - log_det_cov).abs() <= 1e-6 * (1.0 + log_det.abs())
+}
+
+/// `A' P A = I` to 1e-4: the precision inverts the covariance `A A'` (the part of
+/// [`parts_agree`] that rounding breaks as the condition number grows).
+fn inverse_reproduces(a: &DMatrix<f64>, precision: &DMatrix<f64>) -> bool {
+    let m = a.nrows();
+    let (mut pa, mut apa) = (DMatrix::zeros(m, m), DMatrix::zeros(m, m));
+    mul_into(precision, a, &mut pa);
+    tr_mul_into(a, &pa, &mut apa);
+    (0..m).all(|j| (0..m).all(|i| (apa[(i, j)] - if i == j { 1.0 } else { 0.0 }).abs() <= 1e-4))
+}
+
 fn invalid_factor(t: usize) -> CoreError {
     CoreError::BadCovariance {
         name: "sqrt_cov".into(),
@@ -334,8 +364,18 @@ mod tests {
         ));
         // Positive definite, but its inverse and log-determinant overflow float64.
         let subnormal = DMatrix::identity(2, 2) * 1e-320;
-        let err = LinearGaussian::new(gains, offsets, vec![subnormal]).unwrap_err();
+        let err = LinearGaussian::new(gains.clone(), offsets.clone(), vec![subnormal]).unwrap_err();
         assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
+        // Positive definite with a Cholesky factor, but a condition number of 1e14: its inverse
+        // does not reproduce it, and the controller would not read back.
+        let rotation = DMatrix::from_row_slice(2, 2, &[0.6, -0.8, 0.8, 0.6]);
+        let ill = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-14])) * rotation.transpose();
+        let ill = (&ill + ill.transpose()) * 0.5;
+        assert!(Cholesky::new(ill.clone()).is_some());
+        let err = LinearGaussian::new(gains.clone(), offsets.clone(), vec![ill]).unwrap_err();
+        assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
+        let fine = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-8])) * rotation.transpose();
+        assert!(LinearGaussian::new(gains, offsets, vec![(&fine + fine.transpose()) * 0.5]).is_ok());
     }
 
     #[test]
@@ -360,7 +400,8 @@ mod tests {
             vec![DMatrix::zeros(2, 1)],
             vec![DVector::zeros(2)],
             vec![(q.clone(), Cholesky::new(q.clone()).unwrap())],
-        );
+        )
+        .unwrap();
         let direct = LinearGaussian::new(
             vec![DMatrix::zeros(2, 1)],
             vec![DVector::zeros(2)],
