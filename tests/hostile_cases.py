@@ -982,17 +982,32 @@ def tally() -> tuple[Counter[tuple[str, str]], Counter[str]]:
     return outcomes, tried
 
 
+#: The columns of the printed table: outcomes grouped by the class callers catch.
+COLUMNS = {
+    "finite result": ("result",),
+    "ValueError": ("ValueError", "NotPositiveDefinite", "EnvelopeViolation"),
+    "TypeError": ("TypeError",),
+    "MemoryError": ("MemoryError",),
+    "IndexError": ("IndexError",),
+    "EtaSearchError": ("EtaSearchError",),
+    "OverflowError": ("OverflowError",),
+}
+
+
 def main() -> None:
+    """Prints the catalogue's figures as a Markdown table (the README's)."""
     outcomes, tried = tally()
-    names = sorted({name for _, name in outcomes}, key=lambda s: (s != "result", s))
-    print(f"{len(SITES)} sites in {len(CALLS)} calls, {len(KINDS)} kinds, {sum(tried.values())} cases")
-    print("| kind | cases | " + " | ".join(names) + " |")
-    print("|---|---:|" + "---:|" * len(names))
-    for family in FAMILIES:
-        row = [str(outcomes[family, name]) for name in names]
-        print(f"| {family} | {tried[family]} | " + " | ".join(row) + " |")
-    total = [str(sum(outcomes[f, name] for f in FAMILIES)) for name in names]
-    print(f"| all | {sum(tried.values())} | " + " | ".join(total) + " |")
+    kinds = Counter(kind.family for kind in KINDS + INTEGER_KINDS + REAL_KINDS)
+    known = set().union(*COLUMNS.values())
+    assert all(name in known for _, name in outcomes), "an outcome outside the table"
+    print(f"{len(SITES)} sites in {len(CALLS)} calls, {sum(kinds.values())} kinds, {sum(tried.values())} cases")
+    print("| input | kinds | cases | " + " | ".join(COLUMNS) + " |")
+    print("|---|---:|---:|" + "---:|" * len(COLUMNS))
+    for family in (*FAMILIES, "all"):
+        families = FAMILIES if family == "all" else (family,)
+        cells = [sum(outcomes[f, name] for f in families for name in group) for group in COLUMNS.values()]
+        counts = [sum(kinds[f] for f in families), sum(tried[f] for f in families), *cells]
+        print(f"| {family} | " + " | ".join(f"{c:,}" for c in counts) + " |")
 
 
 if __name__ == "__main__":

@@ -129,10 +129,16 @@ def test_linear_gaussian_accepts_lists_integers_and_non_contiguous_arrays():
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("t", [T, T + 5, -1, -T])
+@pytest.mark.parametrize("t", [T, T + 5, -1, -T, 10**30, np.int64(-1)])
 def test_act_t_out_of_range_is_an_index_error(t):
     c = make_lg()
-    expect(IndexError, lambda: c.act(t, np.zeros(n)), "t")
+    expect(IndexError, lambda: c.act(t, np.zeros(n)), f"t: expected 0 <= t < T = {T}, got {t}")
+
+
+def test_act_t_must_be_an_integer():
+    c = make_lg()
+    expect(TypeError, lambda: c.act(0.0, np.zeros(n)), "t: expected an integer, got float")
+    np.testing.assert_array_equal(c.act(np.int64(1), np.zeros(n)), c.act(1, np.zeros(n)))
 
 
 @pytest.mark.parametrize(
@@ -415,8 +421,11 @@ def test_learner_bad_x0():
     expect(ValueError, lambda: ilqg_rs.Learner(np.zeros((2, 2))), "x0")
     expect(ValueError, lambda: ilqg_rs.Learner(np.zeros(0)), "x0")
     expect(ValueError, lambda: ilqg_rs.Learner("abc"), "x0")
-    for kw in (dict(horizon=-1), dict(n_samples=-3)):
-        expect((ValueError, OverflowError, TypeError), functools.partial(learner, **kw))
+    expect(ValueError, functools.partial(learner, horizon=-1), "horizon: expected an integer >= 1, got -1")
+    expect(ValueError, functools.partial(learner, n_samples=-3), "n_samples: expected an integer >= 2, got -3")
+    expect(TypeError, functools.partial(learner, horizon=2.0), "horizon: expected an integer, got float")
+    expect(MemoryError, functools.partial(learner, n_samples=10**30), "n_samples: ")
+    expect(ValueError, functools.partial(learner, seed=-1), "seed: expected an integer 0 <= seed < 2**64")
 
 
 def test_learner_accepts_lists_and_integers():
@@ -511,4 +520,7 @@ def test_learner_evaluate_bad_costs():
 def test_learner_sample_noise_argument():
     L = learner()
     assert L.sample_noise(0).shape == (0, 2, 7)
-    expect((ValueError, OverflowError, TypeError), lambda: L.sample_noise(-1))
+    assert L.sample_noise(np.int64(3)).shape == (3, 2, 7)
+    expect(ValueError, lambda: L.sample_noise(-1), "count: expected an integer >= 0, got -1")
+    expect(TypeError, lambda: L.sample_noise(2.5), "count: expected an integer, got float")
+    expect(MemoryError, lambda: L.sample_noise(10**10), "count: needs 140000000000 numbers")
