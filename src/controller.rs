@@ -7,7 +7,7 @@ use nalgebra::{Cholesky, DMatrix, DVector};
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::dense::{lower_inverse, mul_into, mul_tr_into, symmetrize, tr_mul_into};
+use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
@@ -105,13 +105,11 @@ impl LinearGaussian {
             let l = chol.l();
             let log_det = 2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
             let inverse = symmetrize(chol.inverse());
-            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite()) && parts_agree(s, &l, &inverse, log_det))
-            {
+            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite())) {
                 return Err(CoreError::BadCovariance {
                     name: "cov".into(),
                     step: Some(t),
-                    message: "too close to singular for float64 (its inverse overflows or does not reproduce it)"
-                        .into(),
+                    message: "too close to singular: its inverse overflows float64".into(),
                 });
             }
             log_det_cov.push(log_det);
@@ -124,49 +122,36 @@ impl LinearGaussian {
     /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
     /// `S = L^-T L^-1`, `A = L^-T` (upper triangular), no second factorisation; the precision
     /// is `Q_uu` itself.
-    ///
-    /// # Errors
-    /// The first step whose parts do not agree to the accuracy [`Self::from_parts`] checks
-    /// (`Q_uu` so ill-conditioned that its inverse is meaningless in float64): such a
-    /// controller would not read back.
     pub(crate) fn from_precision_factors(
         gains: Vec<DMatrix<f64>>,
         offsets: Vec<DVector<f64>>,
         factors: Vec<(DMatrix<f64>, Cholesky<f64, nalgebra::Dyn>)>,
-    ) -> std::result::Result<Self, usize> {
+    ) -> Self {
         let horizon = factors.len();
         let mut cov = Vec::with_capacity(horizon);
         let mut sqrt_cov = Vec::with_capacity(horizon);
         let mut precision = Vec::with_capacity(horizon);
         let mut log_det_cov = Vec::with_capacity(horizon);
-        for (t, (q_uu, chol)) in factors.into_iter().enumerate() {
+        for (q_uu, chol) in factors {
             let l = chol.l();
             let m = l.nrows();
             // L^-1 by triangular solves; the factor is invertible (positive diagonal).
             let a = DMatrix::from_column_slice(m, m, &lower_inverse(m, l.as_slice())).transpose();
             let mut s = DMatrix::zeros(m, m);
             mul_tr_into(&a, &a, &mut s);
-            let s = symmetrize(s);
-            let log_det = -2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
-            // S = A A', A triangular and the log-determinant agree by construction; rounding
-            // can only break A' P A = I.
-            if !inverse_reproduces(&a, &q_uu) {
-                return Err(t);
-            }
-            cov.push(s);
-            log_det_cov.push(log_det);
+            cov.push(symmetrize(s));
+            log_det_cov.push(-2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
             precision.push(q_uu);
             sqrt_cov.push(a);
         }
-        Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
+        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
     }
 
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
     ///
-    /// Checks shapes, finiteness and symmetry, and that the parts agree: `A A' = S` (relative
-    /// to `|S|`) and `log det S = 2 sum log |A_ii|` to 1e-6, `A' P A = I` to 1e-4 (its rounding
-    /// grows with the condition number). No refactorisation: an ill-conditioned covariance
-    /// from the backward pass round-trips as is.
+    /// Checks shapes, finiteness and symmetry, and that the parts agree ([`parts_agree`]).
+    /// No refactorisation: an ill-conditioned covariance from the backward pass round-trips
+    /// as is.
     ///
     /// # Errors
     /// `Shape`, `NonFinite`, `BadCovariance` when the parts disagree.
@@ -305,30 +290,35 @@ impl LinearGaussian {
     }
 }
 
-/// Whether one step's parts agree: `A A' = S` (relative to `|S|`) and `log det S = 2 sum log
-/// |A_ii|` to 1e-6, `A' P A = I` to 1e-4 (its rounding grows with the condition number), `A`
-/// triangular. [`LinearGaussian::from_parts`] checks it on reading; every constructor checks it
-/// too, so that whatever the core builds reads back.
+/// Whether one step's stored parts agree: `A A' = S` (relative to `|S|`) and `log det S = 2
+/// sum log |A_ii|` to 1e-6, `A` triangular, and `A' P A = I` to `1e-4 + 2 m eps kappa`.
+/// The rounding of `A' P A` grows with the condition number `kappa` (here `|P|_F |S|_F`, at
+/// least the 2-norm one): the backward pass at a small eta builds covariances with kappa of
+/// 1e13 and more, whose `A' P A` is off by 1e-3 (at most 0.12 m eps kappa where measured),
+/// and they must read back; a precision off by a factor of 2 still fails below kappa 1e14.
 fn parts_agree(cov: &DMatrix<f64>, a: &DMatrix<f64>, precision: &DMatrix<f64>, log_det_cov: f64) -> bool {
     let m = a.nrows();
     let factor_error = (a * a.transpose() - cov).amax() / cov.amax().max(1e-300);
+    let inverse_error = (a.transpose() * precision * a - DMatrix::identity(m, m)).amax();
+    let kappa = scaled_norm(precision) * scaled_norm(cov);
     let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
     let triangular =
         (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
     factor_error <= 1e-6
-        && inverse_reproduces(a, precision)
+        && inverse_error <= 1e-4 + 2.0 * m as f64 * f64::EPSILON * kappa
         && triangular
         && (log_det - log_det_cov).abs() <= 1e-6 * (1.0 + log_det.abs())
 }
 
-/// `A' P A = I` to 1e-4: the precision inverts the covariance `A A'` (the part of
-/// [`parts_agree`] that rounding breaks as the condition number grows).
-fn inverse_reproduces(a: &DMatrix<f64>, precision: &DMatrix<f64>) -> bool {
-    let m = a.nrows();
-    let (mut pa, mut apa) = (DMatrix::zeros(m, m), DMatrix::zeros(m, m));
-    mul_into(precision, a, &mut pa);
-    tr_mul_into(a, &pa, &mut apa);
-    (0..m).all(|j| (0..m).all(|i| (apa[(i, j)] - if i == j { 1.0 } else { 0.0 }).abs() <= 1e-4))
+/// The Frobenius norm, computed on the matrix scaled to a largest entry of 1 (the squares of
+/// 1e-300 would underflow, those of 1e300 overflow).
+fn scaled_norm(x: &DMatrix<f64>) -> f64 {
+    let largest = x.amax();
+    if largest > 0.0 {
+        largest * (x / largest).norm()
+    } else {
+        0.0
+    }
 }
 
 fn invalid_factor(t: usize) -> CoreError {
@@ -364,18 +354,34 @@ mod tests {
         ));
         // Positive definite, but its inverse and log-determinant overflow float64.
         let subnormal = DMatrix::identity(2, 2) * 1e-320;
-        let err = LinearGaussian::new(gains.clone(), offsets.clone(), vec![subnormal]).unwrap_err();
+        let err = LinearGaussian::new(gains, offsets, vec![subnormal]).unwrap_err();
         assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
-        // Positive definite with a Cholesky factor, but a condition number of 1e14: its inverse
-        // does not reproduce it, and the controller would not read back.
+    }
+
+    #[test]
+    fn an_ill_conditioned_controller_reads_back_and_a_wrong_precision_does_not() {
+        // Condition number 1e14: A' P A is off by about 1e-3, as float64 allows.
         let rotation = DMatrix::from_row_slice(2, 2, &[0.6, -0.8, 0.8, 0.6]);
-        let ill = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-14])) * rotation.transpose();
-        let ill = (&ill + ill.transpose()) * 0.5;
-        assert!(Cholesky::new(ill.clone()).is_some());
-        let err = LinearGaussian::new(gains.clone(), offsets.clone(), vec![ill]).unwrap_err();
-        assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
-        let fine = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-8])) * rotation.transpose();
-        assert!(LinearGaussian::new(gains, offsets, vec![(&fine + fine.transpose()) * 0.5]).is_ok());
+        let s = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-14])) * rotation.transpose();
+        let s = (&s + s.transpose()) * 0.5;
+        let c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+        let json = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<LinearGaussian>(&json).unwrap(), c);
+        // Covariances near the ends of float64 (their squares under- or overflow) read back.
+        for scale in [1e-300, 1e300] {
+            let s = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]) * scale;
+            let c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+            let json = serde_json::to_string(&c).unwrap();
+            assert_eq!(serde_json::from_str::<LinearGaussian>(&json).unwrap(), c);
+        }
+        for (scale, kappa) in [(2.0, 1.0), (2.0, 1e-14), (1.0 + 1e-3, 1.0)] {
+            let s = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, kappa])) * rotation.transpose();
+            let mut c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+            c.precision[0] *= scale;
+            let json = serde_json::to_string(&c).unwrap();
+            let err = serde_json::from_str::<LinearGaussian>(&json).unwrap_err().to_string();
+            assert!(err.contains("sqrt_cov[0]: stored factor, precision or log-determinant disagrees"), "{err}");
+        }
     }
 
     #[test]
@@ -400,8 +406,7 @@ mod tests {
             vec![DMatrix::zeros(2, 1)],
             vec![DVector::zeros(2)],
             vec![(q.clone(), Cholesky::new(q.clone()).unwrap())],
-        )
-        .unwrap();
+        );
         let direct = LinearGaussian::new(
             vec![DMatrix::zeros(2, 1)],
             vec![DVector::zeros(2)],

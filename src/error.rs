@@ -17,8 +17,7 @@ pub enum CoreError {
     BadCovariance { name: String, step: Option<usize>, message: String },
     /// Fewer samples than the regression needs to be determined.
     TooFewSamples { what: String, needed: usize, got: usize },
-    /// `Q_uu` of the backward pass is not positive definite at time step `step` for this `eta`
-    /// (or so ill-conditioned that float64 cannot invert it).
+    /// `Q_uu` of the backward pass is not positive definite at time step `step` for this `eta`.
     NotPositiveDefinite { step: usize, eta: f64 },
     /// The eta search could not meet the KL bound (no admissible eta in the search range).
     EtaSearch { message: String },
@@ -52,8 +51,8 @@ impl fmt::Display for CoreError {
             }
             CoreError::NotPositiveDefinite { step, eta } => write!(
                 f,
-                "Q_uu is not positive definite (or too ill-conditioned to invert in float64) at time \
-                 step {step} (eta = {eta:.3e}); increase eta or regularise the cost"
+                "Q_uu is not positive definite at time step {step} (eta = {eta:.3e}); \
+                 increase eta or regularise the cost"
             ),
             CoreError::EtaSearch { message } => write!(f, "eta search failed: {message}"),
             CoreError::Envelope { joint, value, allowed: (lo, hi) } if lo > hi => write!(

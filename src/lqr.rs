@@ -226,10 +226,7 @@ pub fn backward_with(model: &LocalModel, kl: &[KlTerms], eta: f64) -> Result<Lin
     gains.reverse();
     offsets.reverse();
     factors.reverse();
-    // A Q_uu whose inverse float64 cannot reproduce is not positive definite in any useful
-    // sense (like one without a Cholesky factor): the eta search treats both alike.
-    let controller = LinearGaussian::from_precision_factors(gains, offsets, factors)
-        .map_err(|step| CoreError::NotPositiveDefinite { step, eta })?;
+    let controller = LinearGaussian::from_precision_factors(gains, offsets, factors);
     check_result("backward pass", controller.values())?;
     Ok(controller)
 }

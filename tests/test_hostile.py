@@ -380,30 +380,26 @@ def test_a_covariance_whose_inverse_overflows_is_refused():
 
 
 def test_every_controller_the_core_builds_reads_back():
-    """A covariance whose inverse float64 cannot reproduce (condition number 1e14) is refused
-    by LinearGaussian, and a backward pass that would build one is NotPositiveDefinite: such
-    controllers did not unpickle (a finding of the property tests: a gain of -1e7)."""
+    """An ill-conditioned covariance (condition number 1e14, from a user or from the backward
+    pass at a small eta) round-trips: the reader's check of its stored parts allows the
+    rounding float64 makes (a finding of the property tests: a gain of -1e7 in ``prev`` gave
+    a controller that did not unpickle)."""
     rotation = np.array([[0.6, -0.8], [0.8, 0.6]])
     ill = rotation @ np.diag([1.0, 1e-14]) @ rotation.T
-    ill = (ill + ill.T) / 2
-    assert np.all(np.linalg.eigvalsh(ill) > 0)
-    with pytest.raises(ValueError, match=r"cov\[0\]: too close to singular for float64"):
-        ilqg_rs.LinearGaussian(np.zeros((1, 2, 2)), np.zeros((1, 2)), ill[None])
+    c = ilqg_rs.LinearGaussian(np.zeros((1, 2, 2)), np.zeros((1, 2)), ((ill + ill.T) / 2)[None])
+    assert pickle.loads(pickle.dumps(c)) == c
     args = H.controller_and_model("eta")
-    for gain in (1e5, 1e7, 1e9):
+    built = 0
+    for gain in (1e5, 1e6, 1e7, 3e7, 1e8):
         args["K"] = np.zeros((H.T, H.m, H.n))
         args["K"][1, 1, 0] = -gain
-        model, prev = H.lm(args), H.lg(args)
         try:
-            controller = ilqg_rs.backward(model, prev, 1.0)
-        except ilqg_rs.NotPositiveDefinite as error:
-            assert gain > 1e5 and "too ill-conditioned" in str(error)
-        else:
-            assert gain == 1e5
-            assert pickle.loads(pickle.dumps(controller)) == controller
-        if gain < 1e9:  # a larger eta gives a valid controller
-            controller, eta, _ = ilqg_rs.solve_eta(model, prev, 1.0)
-            assert pickle.loads(pickle.dumps(controller)) == controller and eta > 1.0
+            controller = ilqg_rs.backward(H.lm(args), H.lg(args), 1.0)
+        except ilqg_rs.NotPositiveDefinite:
+            continue
+        built += 1
+        assert pickle.loads(pickle.dumps(controller)) == controller, gain
+    assert built >= 4
 
 
 @pytest.mark.parametrize("N", [2, H.N])

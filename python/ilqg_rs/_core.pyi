@@ -60,8 +60,7 @@ DEFAULT_ALPHA: Final = 1e-7
 """The paper's ``alpha`` of the distance cost."""
 
 class NotPositiveDefinite(ValueError):
-    """Q_uu of the backward pass is not positive definite for this eta (or so ill-conditioned
-    that float64 cannot invert it: the controller would not be a valid one).
+    """Q_uu of the backward pass is not positive definite for this eta.
 
     Raised by ``backward`` at the given eta, and by ``solve_eta``/``Learner.tell`` when no
     eta up to ``ETA_MAX`` gives a PD Q_uu. A subclass of ``ValueError``.
