@@ -189,19 +189,8 @@ def check_model(model: Any, what: str = "model") -> None:
     assert pickle.loads(pickle.dumps(model)) == model, f"{what}: pickling changed it"
 
 
-UPDATE_FIELDS = (
-    "iteration",
-    "epsilon",
-    "next_epsilon",
-    "eta",
-    "kl",
-    "batch_cost",
-    "noise_free_cost",
-    "rollouts",
-    "candidate_epsilons",
-    "candidate_costs",
-    "cost_r2",
-)
+#: Every field of an iteration's record (its attributes; ``to_dict`` would show NaN as None).
+UPDATE_FIELDS = tuple(name for name in vars(ilqg_rs.Update) if not name.startswith("_") and name != "to_dict")
 
 
 def check_update(update: Any) -> None:
