@@ -240,9 +240,11 @@ class LinearGaussian:
 
         Raises:
             IndexError: ``t`` outside ``0 <= t < T``.
+            TypeError: ``t`` is not an integer (Python or NumPy).
             EnvelopeViolation: the envelope refuses an action (``mode="refuse"``) or allows
                 none (an empty box).
-            ValueError: a wrong shape or NaN/Inf in ``x`` or ``noise``.
+            ValueError: a wrong shape or NaN/Inf in ``x`` or ``noise``, or an action beyond
+                float64.
         """
     def __reduce__(self) -> tuple[Callable[[dict[str, Any]], LinearGaussian], tuple[dict[str, Any]]]: ...
     def __eq__(self, value: object, /) -> bool: ...
@@ -449,7 +451,11 @@ class Learner:
         ValueError: an out-of-range setting, an unknown name, a wrong shape or NaN/Inf,
             ``cost_model="task"`` without ``targets``, ``bounds`` narrower than
             ``2 * bound_margin``, or an ``envelope`` not of m = n joints.
-        ValueError: also a ``horizon`` < 1, ``n_samples`` < 2 or a negative ``seed``.
+        ValueError: also a ``horizon`` < 1, ``n_samples`` < 2 or a ``seed`` outside
+            ``0 <= seed < 2**64``.
+        TypeError: a ``horizon``, ``n_samples`` or ``seed`` that is not an integer.
+        MemoryError: a ``horizon`` or ``n_samples`` whose arrays exceed what the core allocates
+            at once (2**28 numbers).
 
     Compares equal by value (hence unhashable); pickles and deep-copies exactly.
     """
@@ -599,6 +605,8 @@ class Learner:
 
         Raises:
             ValueError: a negative ``count``.
+            TypeError: a ``count`` that is not an integer.
+            MemoryError: ``count * T * m`` beyond what the core allocates at once (2**28).
         """
     def tell(
         self,
