@@ -11,7 +11,7 @@ use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
-use crate::validate::{check_finite, check_matrix, check_size, check_symmetric, check_vector};
+use crate::validate::{check_finite, check_matrix, check_result, check_size, check_symmetric, check_vector};
 
 /// `u_t ~ N(K_t x_t + k_t, S_t)` for `t = 0..T-1`.
 ///
@@ -103,8 +103,17 @@ impl LinearGaussian {
                 message: "not positive definite".into(),
             })?;
             let l = chol.l();
-            log_det_cov.push(2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
-            precision.push(symmetrize(chol.inverse()));
+            let log_det = 2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let inverse = symmetrize(chol.inverse());
+            if !(log_det.is_finite() && inverse.iter().all(|v| v.is_finite())) {
+                return Err(CoreError::BadCovariance {
+                    name: "cov".into(),
+                    step: Some(t),
+                    message: "too close to singular: its inverse overflows float64".into(),
+                });
+            }
+            log_det_cov.push(log_det);
+            precision.push(inverse);
             sqrt_cov.push(l);
         }
         Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
@@ -140,10 +149,9 @@ impl LinearGaussian {
 
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
     ///
-    /// Checks shapes, finiteness and symmetry, and that the parts agree: `A A' = S` (relative
-    /// to `|S|`) and `log det S = 2 sum log |A_ii|` to 1e-6, `A' P A = I` to 1e-4 (its rounding
-    /// grows with the condition number). No refactorisation: an ill-conditioned covariance
-    /// from the backward pass round-trips as is.
+    /// Checks shapes, finiteness and symmetry, and that the parts agree ([`parts_agree`]).
+    /// No refactorisation: an ill-conditioned covariance from the backward pass round-trips
+    /// as is.
     ///
     /// # Errors
     /// `Shape`, `NonFinite`, `BadCovariance` when the parts disagree.
@@ -180,17 +188,7 @@ impl LinearGaussian {
             check_matrix("precision", Some(t), &precision[t], m, m)?;
             check_symmetric("cov", Some(t), &cov[t])?;
             check_symmetric("precision", Some(t), &precision[t])?;
-            let a = &sqrt_cov[t];
-            let factor_error = (a * a.transpose() - &cov[t]).amax() / cov[t].amax().max(1e-300);
-            let inverse_error = (a.transpose() * &precision[t] * a - DMatrix::identity(m, m)).amax();
-            let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
-            let triangular =
-                (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
-            if !(factor_error <= 1e-6
-                && inverse_error <= 1e-4
-                && triangular
-                && (log_det - log_det_cov[t]).abs() <= 1e-6 * (1.0 + log_det.abs()))
-            {
+            if !parts_agree(&cov[t], &sqrt_cov[t], &precision[t], log_det_cov[t]) {
                 return Err(invalid_factor(t));
             }
         }
@@ -256,12 +254,18 @@ impl LinearGaussian {
     /// `x` as the current joints; whether the envelope changed it.
     ///
     /// # Errors
-    /// `Envelope` (refused or empty box), `NonFinite` for NaN/Inf in `x` or the action.
+    /// `Envelope` (refused or empty box), `NonFinite` for NaN/Inf in `x` or `noise`,
+    /// `Overflow` for an action beyond float64 (inputs near 1e308).
     pub fn act(&self, t: usize, x: &[f64], noise: Option<&[f64]>, out: &mut [f64]) -> Result<bool> {
+        check_finite("x", x)?;
+        if let Some(noise) = noise {
+            check_finite("noise", noise)?;
+        }
         self.act_into(t, x, noise, out);
+        check_result("action", out.iter().copied())?;
         match &self.envelope {
             Some(e) => e.apply(out, x),
-            None => check_finite("u", out).map(|()| false),
+            None => Ok(false),
         }
     }
 
@@ -283,6 +287,37 @@ impl LinearGaussian {
             }
             out[i] = value;
         }
+    }
+}
+
+/// Whether one step's stored parts agree: `A A' = S` (relative to `|S|`) and `log det S = 2
+/// sum log |A_ii|` to 1e-6, `A` triangular, and `A' P A = I` to `1e-4 + 2 m eps kappa`.
+/// The rounding of `A' P A` grows with the condition number `kappa` (here `|P|_F |S|_F`, at
+/// least the 2-norm one): the backward pass at a small eta builds covariances with kappa of
+/// 1e13 and more, whose `A' P A` is off by 1e-3 (at most 0.12 m eps kappa where measured),
+/// and they must read back; a precision off by a factor of 2 still fails below kappa 1e14.
+fn parts_agree(cov: &DMatrix<f64>, a: &DMatrix<f64>, precision: &DMatrix<f64>, log_det_cov: f64) -> bool {
+    let m = a.nrows();
+    let factor_error = (a * a.transpose() - cov).amax() / cov.amax().max(1e-300);
+    let inverse_error = (a.transpose() * precision * a - DMatrix::identity(m, m)).amax();
+    let kappa = scaled_norm(precision) * scaled_norm(cov);
+    let log_det: f64 = 2.0 * a.diagonal().iter().map(|d| d.abs().ln()).sum::<f64>();
+    let triangular =
+        (0..m).all(|i| (0..i).all(|j| a[(i, j)] == 0.0)) || (0..m).all(|i| (0..i).all(|j| a[(j, i)] == 0.0));
+    factor_error <= 1e-6
+        && inverse_error <= 1e-4 + 2.0 * m as f64 * f64::EPSILON * kappa
+        && triangular
+        && (log_det - log_det_cov).abs() <= 1e-6 * (1.0 + log_det.abs())
+}
+
+/// The Frobenius norm, computed on the matrix scaled to a largest entry of 1 (the squares of
+/// 1e-300 would underflow, those of 1e300 overflow).
+fn scaled_norm(x: &DMatrix<f64>) -> f64 {
+    let largest = x.amax();
+    if largest > 0.0 {
+        largest * (x / largest).norm()
+    } else {
+        0.0
     }
 }
 
@@ -313,7 +348,55 @@ mod tests {
             Err(CoreError::BadCovariance { .. })
         ));
         let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
-        assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
+        assert!(matches!(
+            LinearGaussian::new(gains.clone(), offsets.clone(), vec![nan]),
+            Err(CoreError::NonFinite { .. })
+        ));
+        // Positive definite, but its inverse and log-determinant overflow float64.
+        let subnormal = DMatrix::identity(2, 2) * 1e-320;
+        let err = LinearGaussian::new(gains, offsets, vec![subnormal]).unwrap_err();
+        assert!(err.to_string().contains("cov[0]: too close to singular"), "{err}");
+    }
+
+    #[test]
+    fn an_ill_conditioned_controller_reads_back_and_a_wrong_precision_does_not() {
+        // Condition number 1e14: A' P A is off by about 1e-3, as float64 allows.
+        let rotation = DMatrix::from_row_slice(2, 2, &[0.6, -0.8, 0.8, 0.6]);
+        let s = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 1e-14])) * rotation.transpose();
+        let s = (&s + s.transpose()) * 0.5;
+        let c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+        let json = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<LinearGaussian>(&json).unwrap(), c);
+        // Covariances near the ends of float64 (their squares under- or overflow) read back.
+        for scale in [1e-300, 1e300] {
+            let s = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]) * scale;
+            let c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+            let json = serde_json::to_string(&c).unwrap();
+            assert_eq!(serde_json::from_str::<LinearGaussian>(&json).unwrap(), c);
+        }
+        for (scale, kappa) in [(2.0, 1.0), (2.0, 1e-14), (1.0 + 1e-3, 1.0)] {
+            let s = &rotation * DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, kappa])) * rotation.transpose();
+            let mut c = LinearGaussian::new(vec![DMatrix::zeros(2, 2)], vec![DVector::zeros(2)], vec![s]).unwrap();
+            c.precision[0] *= scale;
+            let json = serde_json::to_string(&c).unwrap();
+            let err = serde_json::from_str::<LinearGaussian>(&json).unwrap_err().to_string();
+            assert!(err.contains("sqrt_cov[0]: stored factor, precision or log-determinant disagrees"), "{err}");
+        }
+    }
+
+    #[test]
+    fn an_action_beyond_float64_is_an_overflow_error() {
+        let c = LinearGaussian::new(
+            vec![DMatrix::identity(2, 2) * 10.0],
+            vec![DVector::zeros(2)],
+            vec![DMatrix::identity(2, 2)],
+        )
+        .unwrap();
+        let mut u = [0.0; 2];
+        assert!(c.act(0, &[1.0, 2.0], None, &mut u).is_ok());
+        assert_eq!(u, [10.0, 20.0]);
+        assert!(matches!(c.act(0, &[1e308, 0.0], None, &mut u), Err(CoreError::Overflow { .. })));
+        assert!(matches!(c.act(0, &[f64::NAN, 0.0], None, &mut u), Err(CoreError::NonFinite { .. })));
     }
 
     #[test]

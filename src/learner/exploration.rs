@@ -24,6 +24,10 @@ use crate::error::Result;
 /// noise (measured on the iiwa at 0.02 mm of noise: 25 stalls some runs at 0.2 mm, 100 none).
 pub const TOOL_NOISE_FLOOR: f64 = 100.0;
 
+/// The smallest exploration variance the task model's reset sets, relative to `cov_ini` (never
+/// zero: the covariance must stay positive definite).
+pub(super) const RESET_FLOOR: f64 = 1e-12;
+
 /// How many standard deviations of the states' noise the exploration keeps in every direction.
 pub const STATE_NOISE_FLOOR: f64 = 10.0;
 
@@ -44,8 +48,7 @@ pub(super) fn reset_for_task(
     }
     let distance = reference.final_distance(task).max(TOOL_NOISE_FLOOR * point_noise);
     let ratio = (distance / task.exploration_distance).min(1.0);
-    // Never exactly zero: the covariance must stay positive definite.
-    let variance = (config.cov_ini * ratio * ratio).max(1e-12 * config.cov_ini);
+    let variance = (config.cov_ini * ratio * ratio).max(RESET_FLOOR * config.cov_ini);
     let m = controller.action_dim();
     LinearGaussian::new(
         controller.gains.clone(),
