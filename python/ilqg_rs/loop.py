@@ -29,10 +29,10 @@ from ilqg_rs.environment import (
     reports_tool_points,
 )
 from ilqg_rs.history import History
-from ilqg_rs.runlog import Recorder
+from ilqg_rs.runlog import Recorder, check_log
 from ilqg_rs.trajectories import Trajectories
 
-__all__ = ["bounds_from_environment", "cost_settings", "learn"]
+__all__ = ["bounds_from_environment", "cost_settings", "learn", "run_settings"]
 
 Row = dict[str, Any]
 
@@ -67,9 +67,11 @@ def learn(
 
     With ``log=path``, every completed rollout is appended to the run log at ``path`` as it
     ends, and the learner's state after each update (``ilqg_rs.runlog``). If ``path`` already
-    holds a run of the same learner (after a crash or a dropped link), the run resumes: the
-    learner takes the logged state, the completed iterations become the first rows, and the
-    rollouts already done are not repeated.
+    holds a run of the same environment, settings and learner (after a crash or a dropped
+    link), the run resumes: the learner takes the logged state, the completed iterations become
+    the first rows, and the rollouts already done are not repeated. A log of any other run is
+    refused before the first ``env.reset()``, naming what differs; a torn last line is removed
+    (``ilqg_rs.runlog.RunLogRepaired`` warning); the log is locked while the run writes it.
 
     Args:
         env: the environment (an ``ilqg_rs.Environment``).
@@ -80,17 +82,21 @@ def learn(
     Raises:
         TypeError: ``env`` lacks a part of the environment protocol.
         ValueError: bad arguments, the environment's sizes or start state disagree with the
-            learner's, or the log was written by a different learner.
+            learner's, or the log is not a run log or holds another run.
+        ilqg_rs.runlog.RunLogLocked: another run is writing the log.
     """
     _check_arguments(env, learner, tolerance, max_iterations)
     if bounds_from_env:
         bounds_from_environment(learner, env)
     v, alpha = cost_settings(learner, v, alpha)
     _check_task_needs(env, learner)
+    settings = _settings(learner, v, alpha)
+    # The run log must be free and hold nothing but this run before anything moves.
+    check_log(log, env, learner, settings)
     start = _start_state(env, learner)
     initial_distance = float(env.distance(start))
-    settings = _settings(learner, v, alpha)
-    # A new run log, or the rows, rollouts and learner state of the run it holds.
+    # A new run log, or the rows, rollouts and learner state of the run it holds (locked
+    # against other writers until the loop ends).
     recorder = Recorder(env, learner, log, settings, initial_distance)
     run = _Run(env, learner, recorder, v, alpha, tolerance, _staying_at_start(env, learner, start, initial_distance))
 
@@ -98,7 +104,7 @@ def learn(
     total = rows[-1]["total_rollouts"] if rows else 0
     distance = rows[-1]["distance"] if rows else initial_distance
     converged = distance < tolerance
-    with _progress_bar(progress, max_iterations) as report:
+    with recorder, _progress_bar(progress, max_iterations) as report:
         while not converged and len(rows) < max_iterations:
             iteration = len(rows) + 1
             row = run.iteration(iteration, distance, total)
@@ -185,6 +191,12 @@ def _start_state(env: Environment, learner: _core.Learner) -> np.ndarray:
     if not np.allclose(start, learner.x0, rtol=0.0, atol=1e-9):
         raise ValueError(f"learner: x0 = {learner.x0} differs from the environment's start state {start}")
     return start
+
+
+def run_settings(learner: _core.Learner, v: float | None = None, alpha: float | None = None) -> dict[str, Any]:
+    """The settings ``learn(env, learner, v=v, alpha=alpha)`` records in its history and run
+    log (a run log resumes only a run with the same ones)."""
+    return _settings(learner, *cost_settings(learner, v, alpha))
 
 
 def _settings(learner: _core.Learner, v: float, alpha: float) -> dict[str, Any]:

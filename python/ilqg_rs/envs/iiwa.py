@@ -426,6 +426,28 @@ class IiwaPositioning:
         distances = np.linalg.norm(points - self.target_points, axis=-1).mean(axis=-1)
         return Rollouts(states=states, actions=actions, distances=distances, tool_points=points)
 
+    def identity(self) -> dict[str, Any]:
+        """What makes a run in this environment the same run, as plain values (run logs
+        compare it before resuming): the mode, the SHA-256 of the model file, the joints and
+        the site, ``x0``, the target and target points, the tool offsets and the physics
+        settings (settling time, ramp speeds). The thread count is not part of it."""
+        import hashlib
+
+        return {
+            "environment": "IiwaPositioning",
+            "mode": self.mode,
+            "model_sha256": hashlib.sha256(self.model_path.read_bytes()).hexdigest(),
+            "joint_names": list(self.joint_names),
+            "site": self.site,
+            "x0": self.x0.tolist(),
+            "target": self.target.tolist(),
+            "target_points": self.target_points.tolist(),
+            "tool_offsets": self.tool_offsets.tolist(),
+            "tcp_offset": self.tcp_offset.tolist(),
+            "settle_time": self.settle_time,
+            "max_joint_speed": self.max_joint_speed.tolist(),
+        }
+
     def close(self) -> None:
         """Stop the simulation threads (physics mode); the environment is unusable after."""
         if self._pool is not None:
