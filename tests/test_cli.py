@@ -116,10 +116,10 @@ def test_demo_physics_mode(tmp_path):
     check_converged_run(result, png)
 
 
-def test_demo_not_reached_exits_with_code_1(tmp_path):
+def test_demo_not_reached_exits_with_code_4(tmp_path):
     png = tmp_path / "curve.png"
     result = run_cli("demo", "--max-iterations", "1", "--output", str(png), cwd=tmp_path)
-    assert result.returncode == 1
+    assert result.returncode == 4
     assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
     _, rows, summary = parse_demo(result.stdout)
     assert [r[0] for r in rows] == [1]
@@ -140,9 +140,29 @@ def test_help(tmp_path):
     assert not list(tmp_path.iterdir())  # --help writes nothing
 
 
-@pytest.mark.parametrize("args", [[], ["demo", "--situation", "X"], ["demo", "--seed", "one"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        [],
+        ["demo", "--situation", "X"],
+        ["demo", "--seed", "one"],
+        ["demo", "--seed", "-1"],
+        ["demo", "--tolerance", "-1"],
+        ["demo", "--tolerance", "nan"],
+        ["demo", "--max-iterations", "0"],
+        ["arm", "--target", "1", "2", "3"],
+    ],
+)
 def test_bad_arguments_are_usage_errors(tmp_path, args):
     result = run_cli(*args, cwd=tmp_path)
     assert result.returncode == 2
     assert "usage" in result.stderr
     assert "Traceback" not in result.stderr
+    assert not list(tmp_path.iterdir())  # nothing was written
+
+
+def test_help_lists_the_exit_codes(tmp_path):
+    result = run_cli("--help", cwd=tmp_path)
+    assert "exit codes" in result.stdout and "4  learning ended without reaching the tolerance" in result.stdout
+    result = run_cli("demo", "--help", cwd=tmp_path)
+    assert "exit codes: 0 reached the tolerance, 2 bad arguments, 4 did not reach it" in result.stdout

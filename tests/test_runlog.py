@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ilqg_rs
-from ilqg_rs.arm import ArmConnectionError, FakeKstServer, KstArm
+from ilqg_rs.arm import ArmConnectionError, ArmStartMismatch, FakeKstServer, KstArm
 from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning
 from ilqg_rs.runlog import RunLog, RunLogLocked, RunLogRepaired, environment_identity
 from lock_holder import lock_held_by_another_process
@@ -455,14 +455,14 @@ def test_an_arm_note_in_the_log_is_kept_and_skipped_on_resume(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(tmp_path):
+def test_a_dropped_link_ends_cleanly_and_the_run_resumes_after_a_restart(tmp_path):
     x0 = np.array([140.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     target = np.array([-600.0, 400.0, 750.0])
     sim = IiwaPositioning(target, x0=x0, mode="physics", tcp_offset=R_TCP_OFFSET, n_threads=1)
     limits = sim.joint_limits
     envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + 2, limits[:, 1] - 2, max_step=75.0, center=x0, max_distance=100.0)
     path = tmp_path / "arm.jsonl"
-    timeouts = dict(connect_timeout=2.0, reply_timeout=1.0, move_timeout=5.0)
+    timing = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=0.002, resend_after=0.2)
 
     def attempt(server, resume=False):
         # A resumed run finds the arm where the link dropped: return_to_start lets reset()
@@ -475,23 +475,29 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_over_a_new_connection(t
             tcp_offset=R_TCP_OFFSET,
             envelope=envelope,
             return_to_start=resume,
-            **timeouts,
+            **timing,
         ) as arm:
             learner_ = ilqg_rs.Learner(x0, cost_model="task", targets=arm.target_points, seed=1, envelope=envelope)
             return ilqg_rs.learn(arm, learner_, progress=False, log=path)
 
-    with FakeKstServer(sim, drop_after=120) as server:  # the link drops in the second iteration
+    with FakeKstServer(sim, time_scale=0.002, drop_after=120) as server:  # drops in the second iteration
         with pytest.raises(ArmConnectionError):
             attempt(server)
+        assert server.state == "dead"
         logged = [r for r in RunLog(path).records if r["kind"] == "rollout"]
         assert len(logged) > 0
         moves_before = len(server.moves)
-        with pytest.raises(ilqg_rs.arm.ArmStartMismatch):
+        with pytest.raises(ilqg_rs.arm.ArmTimeout, match="does not answer"):
+            attempt(server, resume=True)  # the used-up session accepts the connection, never answers
+        server.restart()  # the operator restarts the application on the pendant
+        with pytest.raises(ArmStartMismatch):
             attempt(server)  # without return_to_start the client refuses: the arm is not at x0
-        history = attempt(server, resume=True)  # a new connection; the server accepts it
+        server.restart()
+        history = attempt(server, resume=True)
     assert history.converged, history
     # The resumed attempt ran only the rollouts the log did not have: each is a move back to x0
     # and T = 1 move out, plus the envelope-limited way back to x0 at the start.
     assert len(server.moves) - moves_before <= 2 * (history.rollouts - len(logged)) + 4
     for before, commanded in server.moves:
         assert envelope.contains(commanded, before)
+    sim.close()

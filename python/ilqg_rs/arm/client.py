@@ -1,7 +1,7 @@
 """``KstArm``: our own client for a KUKA LBR iiwa behind the KUKA Sunrise Toolbox server.
 
-The command words and replies are listed (with where they were checked) in
-:mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment
+The command words and replies, and the server's rules this client obeys, are listed (with where
+they were checked) in :mod:`ilqg_rs.arm.protocol`. The client is an ``ilqg_rs`` environment
 (:class:`ilqg_rs.Environment`, with ``tool_points`` and ``joint_limits``):
 ``ilqg_rs.learn(arm, learner)`` drives it like the simulated ``IiwaPositioning``.
 
@@ -15,13 +15,17 @@ Safety, in the order a move goes through it:
 2. the radians are rounded for the wire; a joint whose rounding would leave the envelope is
    rounded the other way, and the wire value itself is checked with ``envelope.contains``
    (nothing is sent if it fails);
-3. only then ``jp_...`` and ``doPTPinJS`` go out; the client waits for the end of the move
-   (``move_timeout``) and reads back the joints and the end-effector pose.
+3. only then ``jp_...`` and ``doPTPinJS`` go out; the client waits for the end of the move (the
+   move's predicted duration at the pendant's override, with a margin) and reads back the
+   joints and the end-effector pose.
 
 Before the first move the reported joints must match ``x0`` within ``start_tolerance``
 degrees, else :class:`ArmStartMismatch` is raised and nothing moves. Every link failure
-(refused or dropped connection, a reply that does not come, a reply that does not parse)
-closes the socket and raises a typed :class:`ArmError`; no call blocks longer than its timeout.
+(refused or dropped connection, a reply that does not come, a reply that does not parse, a
+``nak``) closes the socket and raises a typed :class:`ArmError` whose message says what to do;
+no call blocks longer than its timeout. The server serves one connection per application
+start, so the client never reconnects on its own: after a failure the operator restarts the
+application on the pendant, and a run with a log resumes from it.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import math
+import numbers
 import socket
 import time
 from collections.abc import Sequence
@@ -40,6 +45,7 @@ from ilqg_rs.arm import protocol as kst
 from ilqg_rs.arm.protocol import (
     ArmConnectionError,
     ArmError,
+    ArmNak,
     ArmProtocolError,
     ArmStartMismatch,
     ArmTimeout,
@@ -51,6 +57,11 @@ __all__ = ["KstArm"]
 
 _N_JOINTS = 7
 _EEF_FRAMES = ("flange", "tcp")
+#: A joint reading beyond a full turn (radians) is not a reading.
+_JOINT_BOUND = 2 * math.pi
+#: A position beyond 100 m (mm) is not a reading of this arm.
+_POSITION_BOUND = 1e5
+_ENVELOPE_FIELDS = ("low", "high", "max_step", "center", "max_distance", "mode")
 
 
 def _refusal(message: str) -> Exception:
@@ -61,11 +72,35 @@ def _refusal(message: str) -> Exception:
     return kind(message)
 
 
+def _positive(name: str, value: Any, *, allow_zero: bool = False, at_most: float | None = None) -> float:
+    """``value`` as a float, or a ``ValueError`` naming ``name``."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value >= 0 if allow_zero else value > 0) and (at_most is None or value <= at_most)
+    if not ok:
+        if at_most is not None:
+            expected = f"a number in {'[0' if allow_zero else '(0'}, {at_most:g}]"
+        else:
+            expected = "a number >= 0" if allow_zero else "a positive number"
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    return float(value)
+
+
+def _describe_envelope(envelope: Any) -> dict[str, Any]:
+    """The envelope's parameters as plain values (its type name when it has none of them)."""
+    described: dict[str, Any] = {}
+    for name in _ENVELOPE_FIELDS:
+        value = getattr(envelope, name, None)
+        if value is not None:
+            described[name] = value if isinstance(value, str) else np.asarray(value, dtype=np.float64).tolist()
+    return described or {"type": type(envelope).__qualname__}
+
+
 class KstArm:
     """A KUKA LBR iiwa 14 over the KST TCP protocol, as an ``ilqg_rs`` environment.
 
     Args:
-        host, port: the Sunrise cabinet's address and the KST server's port (30001).
+        host, port: the Sunrise cabinet's address (a non-empty string) and the KST server's
+            port (an integer in [1, 65535], default 30001).
         target: (3,) mm, the TCP's target in the base frame.
         x0: (7,) degrees, the start pose of every rollout. The arm must already be there when
             the client connects (checked within ``start_tolerance``). None: the joints measured
@@ -74,16 +109,27 @@ class KstArm:
         tool_points, target_points: the orientation variant, as in ``IiwaPositioning``: (P, 3)
             points in the flange frame (mm) and their (P, 3) targets in the base frame.
         relative_velocity: KST's relative joint velocity of the point-to-point moves, (0, 1].
+        override: the speed override set on the pendant, as a fraction in (0, 1] (0.1 for
+            10 %). The move timeouts are computed for it: a lower override on the pendant makes
+            the moves slower than predicted, and the client stops with :class:`ArmTimeout`
+            while the arm is still moving.
         envelope: the safety envelope every command passes (``ilqg_rs.SafetyEnvelope`` or any
-            object with ``apply(u, x)`` and ``contains(u, x)``). None: the joint limits less
-            ``joint_margin`` degrees, clipping (``ilqg_rs.SafetyEnvelope(low, high)``).
+            object with ``apply(u, x)`` and ``contains(u, x)``; 7 joints). None: the joint limits
+            less ``joint_margin`` degrees, clipping (``ilqg_rs.SafetyEnvelope(low, high)``).
         connect_timeout: seconds to keep trying to connect (the server may still be starting).
         reply_timeout: seconds to wait for each ordinary reply.
-        move_timeout: seconds to wait for the end of a move.
-        reconnect: how many times ``reset()`` may reconnect after a dropped link or a timeout
-            (the KST application must be listening again). After reconnecting, the reported
-            joints must match the last commanded (or measured) pose within
-            ``start_tolerance``; then the rollout starts over from ``x0``.
+        move_margin, move_slack: the wait for the end of a move is ``time_scale`` times
+            ``move_margin`` times its predicted duration (:meth:`predicted_move_time`), plus
+            ``move_slack`` seconds (for acceleration, settling and the link).
+        resend_after: seconds after which a command of the server's main thread
+            (``jRelVel``, ``TFtrans``, ``doPTPinJS``, ``Eef_pos``) that got no reply is sent
+            again, until ``reply_timeout``: the server loses a command that arrives while it
+            clears the previous one. Sending it again is safe there (the server holds one
+            command at a time, and clears a copy that arrives while it still works on the
+            first). None: never.
+        time_scale: the controller's time relative to real time, for the move timeouts: 1 for a
+            real arm; a simulated one that runs faster (``FakeKstServer(time_scale=...)``) needs
+            its own value.
         start_tolerance: degrees (per joint) for the start checks.
         return_to_start: on the first connection, accept joints away from ``x0`` if the
             envelope allows them as a pose (a run resumed after the link dropped mid-rollout:
@@ -93,13 +139,17 @@ class KstArm:
             ``start_tolerance`` of it (``ilqg_rs.learn`` requires the start state to equal
             ``learner.x0``); the measured joints are in :attr:`measured_start`. False: return
             the measured joints.
-        eef_frame: what ``Eef_pos`` reports: ``"flange"`` (KST up to 1.6, or no tool attached:
-            the client adds the tool offsets with the reported orientation) or ``"tcp"`` (a tool
-            frame translated by ``tcp_offset`` attached on the controller, KST 1.7).
+        eef_frame: the frame ``Eef_pos`` reports: ``"flange"`` (default; the client adds the
+            tool offsets with the reported orientation) or ``"tcp"``: the client attaches a tool
+            frame translated by ``tcp_offset`` on the controller (``TFtrans``, KST 1.7) when it
+            connects, and the controller reports the TCP itself.
         decimals: decimals of the radians of ``jp_`` commands (see :mod:`.protocol`).
         joint_margin: degrees inside the joint limits for the default envelope.
         model_path: the MJCF of the bundled forward-kinematics model (default the package's).
+        cache_size: how many measured states keep their reported tool points.
         connect: connect now (default); False leaves it to :meth:`connect` (e.g. a dry run).
+
+    Every argument is checked here: a bad one is a ``ValueError`` naming it.
 
     Distances and tool points: for a state this client measured (``reset``/``step`` results,
     matched exactly against the last ``cache_size`` measurements) they come from the
@@ -119,11 +169,14 @@ class KstArm:
         tool_points=None,
         target_points=None,
         relative_velocity: float = 0.1,
+        override: float = 1.0,
         envelope: Any = None,
         connect_timeout: float = 10.0,
         reply_timeout: float = 5.0,
-        move_timeout: float = 120.0,
-        reconnect: int = 0,
+        move_margin: float = 1.5,
+        move_slack: float = 5.0,
+        resend_after: float | None = 0.5,
+        time_scale: float = 1.0,
         start_tolerance: float = 0.1,
         exact_start: bool = True,
         return_to_start: bool = False,
@@ -134,38 +187,39 @@ class KstArm:
         cache_size: int = 100_000,
         connect: bool = True,
     ):
-        for name, value in (
-            ("connect_timeout", connect_timeout),
-            ("reply_timeout", reply_timeout),
-            ("move_timeout", move_timeout),
-            ("start_tolerance", start_tolerance),
-        ):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        if not isinstance(reconnect, int) or reconnect < 0:
-            raise ValueError(f"reconnect: expected an integer >= 0, got {reconnect!r}")
+        if not (isinstance(host, str) and host.strip()):
+            raise ValueError(f"host: expected a host name or IP address (a non-empty string), got {host!r}")
+        if not (isinstance(port, (int, np.integer)) and not isinstance(port, bool) and 1 <= port <= 65535):
+            raise ValueError(f"port: expected an integer in [1, 65535], got {port!r}")
+        kst.encode_relative_velocity(relative_velocity)  # validates it
+        self.override = _positive("override", override, at_most=1.0)
+        self.connect_timeout = _positive("connect_timeout", connect_timeout)
+        self.reply_timeout = _positive("reply_timeout", reply_timeout)
+        self.move_margin = _positive("move_margin", move_margin)
+        if self.move_margin < 1.0:
+            raise ValueError(f"move_margin: expected a number >= 1, got {move_margin!r}")
+        self.move_slack = _positive("move_slack", move_slack, allow_zero=True)
+        self.resend_after = None if resend_after is None else _positive("resend_after", resend_after)
+        self.time_scale = _positive("time_scale", time_scale)
+        self.start_tolerance = _positive("start_tolerance", start_tolerance)
+        joint_margin = _positive("joint_margin", joint_margin, allow_zero=True)
         if eef_frame not in _EEF_FRAMES:
             raise ValueError(f"eef_frame: expected one of {_EEF_FRAMES}, got {eef_frame!r}")
-        if not isinstance(decimals, int) or not 3 <= decimals <= 12:
+        if not (isinstance(decimals, (int, np.integer)) and not isinstance(decimals, bool) and 3 <= decimals <= 12):
             raise ValueError(f"decimals: expected an integer in [3, 12], got {decimals!r}")
-        kst.encode_relative_velocity(relative_velocity)  # validates it
+        if not (isinstance(cache_size, (int, np.integer)) and not isinstance(cache_size, bool) and cache_size >= 1):
+            raise ValueError(f"cache_size: expected an integer >= 1, got {cache_size!r}")
         self.host, self.port = host, int(port)
         self.relative_velocity = float(relative_velocity)
-        self.connect_timeout = float(connect_timeout)
-        self.reply_timeout = float(reply_timeout)
-        self.move_timeout = float(move_timeout)
-        self.reconnect = reconnect
-        self.start_tolerance = float(start_tolerance)
         self.exact_start = bool(exact_start)
         self.return_to_start = bool(return_to_start)
         self.eef_frame = eef_frame
-        self.decimals = decimals
+        self.decimals = int(decimals)
 
-        given_x0 = None if x0 is None else np.array(x0, dtype=np.float64)
-        # The kinematic model: forward kinematics only (its own x0 is irrelevant here).
+        # The kinematic model: forward kinematics only; it checks target, x0 and the tool.
         self.model = IiwaPositioning(
             target,
-            x0=given_x0,
+            x0=x0,
             mode="kinematic",
             tcp_offset=tcp_offset,
             tool_points=tool_points,
@@ -183,24 +237,19 @@ class KstArm:
         #: (P, 3) mm, the tool points in the flange frame.
         self.tool_offsets = self.model.tool_offsets.copy()
         self.tcp_offset = self.model.tcp_offset.copy()
-        self.x0: np.ndarray | None = None if given_x0 is None else self.model.x0.copy()
+        self.x0: np.ndarray | None = None if x0 is None else self.model.x0.copy()
 
         if envelope is None:
             import ilqg_rs
 
-            if not hasattr(ilqg_rs, "SafetyEnvelope"):
-                raise RuntimeError("envelope: ilqg_rs.SafetyEnvelope is not available in this build; pass one")
             envelope = ilqg_rs.SafetyEnvelope(
                 self.joint_limits[:, 0] + joint_margin, self.joint_limits[:, 1] - joint_margin
             )
-        if not (callable(getattr(envelope, "apply", None)) and callable(getattr(envelope, "contains", None))):
-            raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
         self.envelope = envelope
 
         self._sock: socket.socket | None = None
         self._reader: LineReader | None = None
         self._failed: BaseException | None = None  # the error that closed the link
-        self._reconnects_left = reconnect
         self._x: np.ndarray | None = None  # last measured joints, degrees
         self._pose: tuple[np.ndarray, np.ndarray] | None = None  # last reported (pos mm, rot)
         self._last_target: np.ndarray | None = None  # last joint target sent, degrees (wire value)
@@ -212,10 +261,29 @@ class KstArm:
         self.last_command: np.ndarray | None = None
         #: Moves commanded so far (``reset`` moves included).
         self.moves = 0
-        #: Successful reconnections.
-        self.reconnections = 0
+        #: Commands sent again because the server lost them (see ``resend_after``).
+        self.resends = 0
         if connect:
             self.connect()
+
+    @property
+    def envelope(self) -> Any:
+        """The safety envelope every command passes (7 joints); it may be replaced."""
+        return self._envelope
+
+    @envelope.setter
+    def envelope(self, envelope: Any) -> None:
+        self._envelope = self._checked_envelope(envelope)
+
+    @staticmethod
+    def _checked_envelope(envelope: Any) -> Any:
+        if not (callable(getattr(envelope, "apply", None)) and callable(getattr(envelope, "contains", None))):
+            raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
+        for name in ("low", "high"):
+            bound = getattr(envelope, name, None)
+            if bound is not None and np.shape(bound) != (_N_JOINTS,):
+                raise ValueError(f"envelope: expected {_N_JOINTS} joints, its {name} has shape {np.shape(bound)}")
+        return envelope
 
     # ---------------------------------------------------------------- connection
 
@@ -223,17 +291,25 @@ class KstArm:
     def connected(self) -> bool:
         return self._sock is not None
 
+    @property
+    def last_measured(self) -> np.ndarray | None:
+        """The joints (7,) degrees the arm reported last, or None before the first reading."""
+        return None if self._x is None else self._x.copy()
+
     def connect(self) -> np.ndarray:
-        """Opens the link, sets the relative velocity and checks the reported joints.
+        """Opens the link, sets the relative velocity (and attaches the tool frame with
+        ``eef_frame="tcp"``) and checks the reported joints. Nothing moves.
 
         On the first connection the joints must match ``x0`` (or become ``x0`` when it is
-        None); on a reconnection they must match the last commanded or measured pose.
-        Returns the measured joints (degrees).
+        None); on a later one (the operator restarted the server application after a failure)
+        they must match the last commanded or measured pose. Returns the measured joints
+        (degrees).
 
         Raises:
             ArmConnectionError: no server within ``connect_timeout``.
-            ArmStartMismatch: the joints differ (the socket is closed, nothing moved).
-            ArmTimeout, ArmProtocolError: as for every exchange.
+            ArmTimeout: connected, but the server does not answer (its one session is used up).
+            ArmStartMismatch: the joints differ (the application is ended, nothing moved).
+            ArmProtocolError, ArmNak: as for every exchange.
         """
         if self._sock is not None:
             raise ArmError("connect: already connected")
@@ -243,7 +319,10 @@ class KstArm:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise ArmConnectionError(
-                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s: {last_error}"
+                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s ({last_error}). "
+                    "Is the server application running on the pendant? It ends after a client's 'end' or "
+                    f"fault, and when no client connects within {kst.ACCEPT_WINDOW:g} s of its start: start it, "
+                    f"then connect within {kst.ACCEPT_WINDOW:g} s"
                 )
             try:
                 sock = socket.create_connection((self.host, self.port), timeout=remaining)
@@ -255,7 +334,17 @@ class KstArm:
         self._sock, self._reader, self._failed = sock, LineReader(sock), None
         reconnecting = self._x is not None
         try:
-            self._command_ack(kst.encode_relative_velocity(self.relative_velocity))
+            try:
+                self._command_ack(kst.encode_relative_velocity(self.relative_velocity))
+            except ArmTimeout as exc:
+                raise ArmTimeout(
+                    f"connected to {self.host}:{self.port}, but the server does not answer ({exc}): it serves one "
+                    "connection per start and never answers another, so an earlier client (or a dropped link) "
+                    "used it up. Restart the server application on the pendant and connect within "
+                    f"{kst.ACCEPT_WINDOW:g} s"
+                ) from None
+            if self.eef_frame == "tcp":
+                self._command_ack(kst.encode_tool_frame(self.tcp_offset))
             joints = self._read_joints()
             if not reconnecting:
                 if self.x0 is None:
@@ -268,7 +357,7 @@ class KstArm:
                     self._check_near(joints, expected[0], "the last commanded pose")
             self._x = joints
         except BaseException:
-            self._close_socket(send_end=False)
+            self._close_socket(send_end=self._sock is not None)
             raise
         return joints.copy()
 
@@ -280,7 +369,8 @@ class KstArm:
             raise ArmStartMismatch(
                 f"the arm reports joints {np.round(joints, 4).tolist()} degrees, {error[worst]:.4g} degrees from "
                 f"{what} {np.round(expected, 4).tolist()} at joint {worst + 1} (tolerance "
-                f"{self.start_tolerance:g}); refusing to move"
+                f"{self.start_tolerance:g}); refusing to move. The server application was ended: bring the arm "
+                "there with the pendant (or start from where it is), restart the application and connect again"
             )
 
     def close(self) -> None:
@@ -323,12 +413,35 @@ class KstArm:
             f"x0={None if self.x0 is None else self.x0.tolist()}, {state})"
         )
 
+    def identity(self) -> dict[str, Any]:
+        """What makes a run on this arm the same run, as plain values (for run logs): the
+        target and target points, the tool offsets, ``x0``, the frame ``Eef_pos`` reports, the
+        wire decimals, the forward-kinematics model's digest and the envelope's parameters.
+        The host, the speeds and the timeouts are not part of it."""
+        model = self.model.identity()
+        return {
+            "environment": "KstArm",
+            "target": self.target.tolist(),
+            "target_points": self.target_points.tolist(),
+            "tool_offsets": self.tool_offsets.tolist(),
+            "tcp_offset": self.tcp_offset.tolist(),
+            "x0": None if self.x0 is None else self.x0.tolist(),
+            "eef_frame": self.eef_frame,
+            "decimals": self.decimals,
+            "model_sha256": model["model_sha256"],
+            "joint_names": model["joint_names"],
+            "site": model["site"],
+            "envelope": _describe_envelope(self.envelope),
+        }
+
     # ---------------------------------------------------------------- exchanges
 
     def _fail(self, error: ArmError) -> ArmError:
-        """Closes the link after ``error`` (no ``end``: the link is not trusted) and returns it."""
+        """Closes the link after ``error`` and returns it. While the link is up the client
+        sends ``end`` first, so that the server application ends instead of waiting for a
+        client that is gone (a move in progress still finishes)."""
         self._failed = error
-        self._close_socket(send_end=False)
+        self._close_socket(send_end=not isinstance(error, ArmConnectionError))
         return error
 
     def _require_link(self) -> tuple[socket.socket, LineReader]:
@@ -343,39 +456,83 @@ class KstArm:
             sock.settimeout(self.reply_timeout)
             sock.sendall(line.encode("ascii") + b"\n")
         except TimeoutError:
-            raise self._fail(ArmTimeout(f"sending {line!r} timed out")) from None
+            raise self._fail(ArmTimeout(f"sending {line!r} timed out; {kst.RESTART_ADVICE}")) from None
         except OSError as exc:
-            raise self._fail(ArmConnectionError(f"connection lost sending {line!r}: {exc}")) from exc
+            raise self._fail(
+                ArmConnectionError(f"connection lost sending {line!r}: {exc}; {kst.RESTART_ADVICE}")
+            ) from exc
 
-    def _read(self, timeout: float, context: str) -> str:
+    def _read(self, timeout: float, context: str, *, keep_on_timeout: bool = False) -> str:
+        """The next reply line within ``timeout``; ``nak`` is an :class:`ArmNak`. Every fault
+        closes the link, except a timeout with ``keep_on_timeout`` (the caller sends again)."""
         _, reader = self._require_link()
         try:
-            return reader.read_line(timeout)
+            reply = reader.read_line(timeout)
+        except ArmTimeout:
+            if keep_on_timeout:
+                raise
+            raise self._fail(ArmTimeout(f"{context}: no reply within {timeout:g} s; {kst.RESTART_ADVICE}")) from None
         except ArmError as exc:
-            raise self._fail(type(exc)(f"{context}: {exc}")) from exc
+            raise self._fail(type(exc)(f"{context}: {exc}; {kst.RESTART_ADVICE}")) from exc
+        if reply.strip() == kst.NAK:
+            raise self._fail(
+                ArmNak(
+                    f"{context}: the controller answered 'nak' (the command raised an exception there: for a "
+                    "move, a target beyond the controller's own joint limits or a bad relative velocity; the "
+                    "application's log on the pendant says which) and attached its default tool again; "
+                    f"{kst.RESTART_ADVICE}"
+                )
+            )
+        return reply
+
+    def _exchange(self, line: str, timeout: float) -> str:
+        """Sends ``line`` and returns its (first) reply within ``timeout`` seconds. A word of
+        the server's main thread that got no reply after ``resend_after`` seconds is sent again
+        (the server lost it while clearing the previous command)."""
+        self._send(line)
+        context = f"waiting for the reply to {line!r}"
+        if self.resend_after is None or not line.startswith(kst.MAIN_THREAD_WORDS):
+            return self._read(timeout, context)
+        deadline = time.monotonic() + timeout
+        while True:
+            wait = min(self.resend_after, max(deadline - time.monotonic(), 0.0))
+            try:
+                return self._read(wait, context, keep_on_timeout=True)
+            except ArmTimeout:
+                if time.monotonic() >= deadline:
+                    raise self._fail(
+                        ArmTimeout(f"{context}: no reply within {timeout:g} s; {kst.RESTART_ADVICE}")
+                    ) from None
+            self._send(line)
+            self.resends += 1
 
     def _command_ack(self, line: str, timeout: float | None = None) -> None:
-        self._send(line)
-        self._expect_ack(line, self.reply_timeout if timeout is None else timeout)
+        reply = self._exchange(line, self.reply_timeout if timeout is None else timeout)
+        self._check_ack(line, reply)
 
-    def _expect_ack(self, line: str, timeout: float) -> None:
-        reply = self._read(timeout, f"waiting for the reply to {line!r}")
+    def _check_ack(self, line: str, reply: str) -> None:
         if not reply.startswith(kst.ACK):
-            raise self._fail(ArmProtocolError(f"{line!r}: expected {kst.ACK!r}, got {reply!r}"))
+            raise self._fail(ArmProtocolError(f"{line!r}: expected {kst.ACK!r}, got {reply!r}; {kst.RESTART_ADVICE}"))
 
-    def _query(self, line: str, count: int) -> np.ndarray:
-        self._send(line)
-        reply = self._read(self.reply_timeout, f"waiting for the reply to {line!r}")
+    def _query(self, line: str, count: int, bound: float | None = None) -> np.ndarray:
+        reply = self._exchange(line, self.reply_timeout)
         try:
-            return kst.parse_fields(reply, count, line)
+            return kst.parse_fields(reply, count, line, bound=bound)
         except ArmProtocolError as exc:
-            raise self._fail(exc) from None
+            raise self._fail(ArmProtocolError(f"{exc}; {kst.RESTART_ADVICE}")) from None
 
     def _read_joints(self) -> np.ndarray:
-        return np.degrees(self._query(kst.CMD_GET_JOINTS, _N_JOINTS))
+        return np.degrees(self._query(kst.CMD_GET_JOINTS, _N_JOINTS, bound=_JOINT_BOUND))
 
     def _read_pose(self) -> tuple[np.ndarray, np.ndarray]:
         values = self._query(kst.CMD_GET_EEF, 6)
+        if np.max(np.abs(values[:3])) > _POSITION_BOUND or np.max(np.abs(values[3:])) > _JOINT_BOUND:
+            raise self._fail(
+                ArmProtocolError(
+                    f"{kst.CMD_GET_EEF}: a position beyond {_POSITION_BOUND:g} mm or an angle beyond "
+                    f"{_JOINT_BOUND:.4g} rad: {values.tolist()}; {kst.RESTART_ADVICE}"
+                )
+            )
         return values[:3].copy(), kst.abc_to_matrix(*values[3:])
 
     # ---------------------------------------------------------------- public commands
@@ -419,6 +576,19 @@ class KstArm:
         radians = self._wire_radians(safe, x)
         return np.degrees(radians), [kst.encode_joint_target(radians, self.decimals), kst.CMD_PTP_JOINTS]
 
+    def predicted_move_time(self, u, x=None) -> float:
+        """Seconds the move from the joints ``x`` (default: the last measured ones) to ``u``
+        (degrees, as sent) takes on the arm at ``relative_velocity`` and ``override``, without
+        acceleration and settling (:func:`ilqg_rs.arm.protocol.move_duration`)."""
+        u = self._finite(u, "u")
+        x = self._current() if x is None else self._finite(x, "x")
+        return kst.move_duration(x, u, self.relative_velocity, self.override)
+
+    def move_timeout(self, u, x=None) -> float:
+        """Seconds the client waits for the end of the move from ``x`` to ``u``:
+        ``time_scale * move_margin * predicted_move_time(u, x) + move_slack``."""
+        return self.time_scale * self.move_margin * self.predicted_move_time(u, x) + self.move_slack
+
     def move(self, u) -> np.ndarray:
         """One move to the joints ``u`` (7,) degrees through the envelope; returns the measured
         joints (degrees). Same as :meth:`step`."""
@@ -430,21 +600,14 @@ class KstArm:
         """Moves the arm back to ``x0`` and returns the start state (degrees).
 
         The way back passes the envelope too: when the direct move is outside it (e.g. farther
-        than ``max_step``), the arm goes back in several moves. After a dropped link (and with
-        ``reconnect`` left) the client reconnects first. Returns ``x0`` (``exact_start``) or
-        the measured joints.
+        than ``max_step``), the arm goes back in several moves. Returns ``x0``
+        (``exact_start``) or the measured joints.
 
         Raises:
             ArmStartMismatch: the arm did not arrive within ``start_tolerance`` of ``x0``.
+            ArmConnectionError: the link is closed (after a failure: restart the server
+                application on the pendant, then :meth:`connect`).
         """
-        if (
-            self._sock is None
-            and isinstance(self._failed, (ArmConnectionError, ArmTimeout))
-            and self._reconnects_left > 0
-        ):
-            self._reconnects_left -= 1
-            self.connect()
-            self.reconnections += 1
         self._require_link()
         x0 = self.x0
         assert x0 is not None  # set on the first connection
@@ -458,7 +621,7 @@ class KstArm:
             if waypoint is x0:
                 break
         else:
-            raise self._fail(ArmError("reset: x0 not reached in 64 envelope-limited moves"))
+            raise self._fail(ArmError(f"reset: x0 not reached in 64 envelope-limited moves; {kst.RESTART_ADVICE}"))
         self.measured_start = x.copy()
         self._check_near_start(x)
         if self.exact_start:
@@ -519,7 +682,7 @@ class KstArm:
             raise self._fail(
                 ArmStartMismatch(
                     f"reset: the arm stopped at {np.round(x, 4).tolist()} degrees, {np.max(error):.4g} degrees "
-                    f"from x0 (tolerance {self.start_tolerance:g})"
+                    f"from x0 (tolerance {self.start_tolerance:g}); {kst.RESTART_ADVICE}"
                 )
             )
 
@@ -568,12 +731,26 @@ class KstArm:
     def _execute(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Sends one move to the envelope-approved ``safe`` (degrees) and measures the result."""
         radians = self._wire_radians(safe, x)
-        line = kst.encode_joint_target(radians, self.decimals)
-        self._command_ack(line)
-        self.last_command = self._last_target = np.degrees(radians)
-        self._send(kst.CMD_PTP_JOINTS)
-        self._expect_ack(kst.CMD_PTP_JOINTS, self.reply_timeout)  # the acknowledgement
-        self._expect_ack(kst.CMD_PTP_JOINTS + " (end of the move)", self.move_timeout)
+        target = np.degrees(radians)
+        predicted = kst.move_duration(x, target, self.relative_velocity, self.override)
+        timeout = self.time_scale * self.move_margin * predicted + self.move_slack
+        self._command_ack(kst.encode_joint_target(radians, self.decimals))
+        self.last_command = self._last_target = target
+        self._check_ack(kst.CMD_PTP_JOINTS, self._exchange(kst.CMD_PTP_JOINTS, self.reply_timeout))
+        context = "waiting for the end of the move (doPTPinJS)"
+        try:
+            end = self._read(timeout, context, keep_on_timeout=True)
+        except ArmTimeout:
+            raise self._fail(
+                ArmTimeout(
+                    f"{context}: not within {timeout:.3g} s (the move was predicted to take {predicted:.3g} s at "
+                    f"relative velocity {self.relative_velocity:g} and override {100 * self.override:g} %). The arm "
+                    "may still be moving: KST has no word to stop it, so watch it and stop it on the pendant if "
+                    "needed. If the pendant's override is lower than "
+                    f"{100 * self.override:g} %, give the lower one (override=...); {kst.RESTART_ADVICE}"
+                )
+            ) from None
+        self._check_ack(kst.CMD_PTP_JOINTS + " (end of the move)", end)
         self.moves += 1
         return self.measure()
 
