@@ -97,3 +97,26 @@ def test_a_slower_ramp_lags_less_behind_its_command():
         lags.append(abs(env.step(command)[3] - 15.0))
         env.close()
     assert lags[1] < 0.5 * lags[0]
+
+
+def test_a_resumed_run_counts_the_motion_of_the_rollouts_it_reads_back(tmp_path):
+    import json
+
+    def run(path):
+        env = IiwaPositioning.situation("R")
+        learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+        return ilqg_rs.learn(env, learner, progress=False, log=path)
+
+    reference = run(tmp_path / "whole.jsonl")
+    records = [json.loads(line) for line in (tmp_path / "whole.jsonl").read_text().splitlines()]
+    logged = sum(r["motion_time"] for r in records if r["kind"] == "rollout")
+    assert logged == pytest.approx(reference.motion_time)
+    # Cut after the third iteration's batch: the resumed run reuses that batch and its time.
+    lines = (tmp_path / "whole.jsonl").read_text().splitlines(keepends=True)
+    told = [i for i, r in enumerate(records) if r["kind"] == "told"][2]
+    (tmp_path / "cut.jsonl").write_text("".join(lines[:told]))
+    resumed = run(tmp_path / "cut.jsonl")
+    assert [r["distance"] for r in resumed.rows] == [r["distance"] for r in reference.rows]
+    # The same moves but one: the fresh arm starts at x0, so its first move back is not made.
+    back = reference.motion_time - resumed.motion_time
+    assert 0 <= back < 0.05 * reference.motion_time
