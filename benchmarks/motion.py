@@ -8,11 +8,16 @@ kinematic mode the time is this estimate, in physics mode the ramp is simulated 
 Two ways to run the rollouts:
 
 * ``return``: every rollout starts with a move back to ``x0`` (the default);
-* ``stay``: the next rollout starts where the last one ended (``return_to_start=False``, and
+* ``stay``: the next rollout starts where the last one ended (``between_rollouts="stay"``, and
   ``learn(start_tolerance=math.inf)``: the starts then lie anywhere).
 
 Printed per situation, cost model and way: runs truly within 0.1 mm, median (worst) rollouts and
 seconds of motion. Truth: the final controller's mean command from ``x0`` on the exact simulation.
+
+``--over-kst``: the same runs through the KUKA Sunrise Toolbox client (``KstArm``) against the
+fake KST server (``FakeKstServer``, physics mode, moves at the data-sheet speeds x jRelVel plus
+its settling, ``--time-scale`` times real time): the seconds are the client's measurement (from
+each move's acknowledgement to its end, scaled back), link latency included.
 
 Usage: ``python benchmarks/motion.py [--seeds 20] [--situations S R] [--cost-models task state]
 [--mode kinematic] [--relative-velocity 0.1] [--settle 0.3]``
@@ -33,7 +38,11 @@ TOLERANCE = 0.1
 
 def run(situation, cost_model, seed, stay, mode, relative_velocity, settle):
     env = IiwaPositioning.situation(
-        situation, mode=mode, relative_velocity=relative_velocity, settle_time=settle, return_to_start=not stay
+        situation,
+        mode=mode,
+        relative_velocity=relative_velocity,
+        settle_time=settle,
+        between_rollouts="stay" if stay else "return",
     )
     exact = IiwaPositioning.situation(situation, mode=mode)
     options = {"targets": env.target_points} if cost_model == "task" else {}
@@ -42,6 +51,34 @@ def run(situation, cost_model, seed, stay, mode, relative_velocity, settle):
     zeros = np.zeros((1, learner.horizon, learner.action_dim))
     true = float(exact.rollouts(learner.controller, zeros).true_distances[0, -1])
     env.close()
+    exact.close()
+    return true, history.rollouts, history.motion_time
+
+
+def run_over_kst(situation, cost_model, seed, stay, relative_velocity, settle, time_scale):
+    from ilqg_rs.arm import FakeKstServer, KstArm
+
+    sim = IiwaPositioning.situation(situation, mode="physics", n_threads=1)
+    exact = IiwaPositioning.situation(situation, mode="physics", n_threads=1)
+    with (
+        FakeKstServer(sim, time_scale=time_scale, settle_time=settle) as server,
+        KstArm(
+            "127.0.0.1",
+            server.port,
+            target=sim.target,
+            x0=sim.x0,
+            tcp_offset=sim.tcp_offset,
+            relative_velocity=relative_velocity,
+            time_scale=time_scale,
+            between_rollouts="stay" if stay else "return",
+        ) as arm,
+    ):
+        options = {"targets": arm.target_points} if cost_model == "task" else {}
+        learner = ilqg_rs.Learner(sim.x0, cost_model=cost_model, seed=seed, envelope=arm.envelope, **options)
+        history = ilqg_rs.learn(arm, learner, progress=False, start_tolerance=math.inf if stay else 0.1)
+    zeros = np.zeros((1, learner.horizon, learner.action_dim))
+    true = float(exact.rollouts(learner.controller.with_envelope(None), zeros).true_distances[0, -1])
+    sim.close()
     exact.close()
     return true, history.rollouts, history.motion_time
 
@@ -58,15 +95,20 @@ def main() -> None:
     parser.add_argument("--mode", default="kinematic", choices=["kinematic", "physics"])
     parser.add_argument("--relative-velocity", type=float, default=0.1)
     parser.add_argument("--settle", type=float, default=0.3, help="seconds of settling per move")
+    parser.add_argument("--over-kst", action="store_true", help="through KstArm and the fake KST server")
+    parser.add_argument("--time-scale", type=float, default=0.05, help="the fake server's time (--over-kst)")
     args = parser.parse_args()
-    print(f"{args.mode} mode, jRelVel {args.relative_velocity:g}, {args.settle:g} s of settling per move\n")
+    where = f"over KST (fake server at {args.time_scale:g} x real time)" if args.over_kst else f"{args.mode} mode"
+    print(f"{where}, jRelVel {args.relative_velocity:g}, {args.settle:g} s of settling per move\n")
     print("| situation | cost model | rollouts start | truly within 0.1 mm | rollouts | seconds of motion |")
     print("|---|---|---|---:|---:|---:|")
     for situation in args.situations:
         for cost_model in args.cost_models:
             for stay in (False, True):
                 runs = [
-                    run(situation, cost_model, s, stay, args.mode, args.relative_velocity, args.settle)
+                    run_over_kst(situation, cost_model, s, stay, args.relative_velocity, args.settle, args.time_scale)
+                    if args.over_kst
+                    else run(situation, cost_model, s, stay, args.mode, args.relative_velocity, args.settle)
                     for s in range(args.seeds)
                 ]
                 truly = sum(r[0] < TOLERANCE for r in runs)

@@ -272,7 +272,7 @@ def test_one_session_per_start_refused_after_end(sim):
             make_arm(server, connect_timeout=0.3)
         server.restart()  # the operator restarts the application on the pendant
         with make_arm(server) as arm:
-            np.testing.assert_array_equal(arm.reset(), X0)
+            np.testing.assert_allclose(arm.reset(), X0, atol=1e-3)
     assert server.connections == 2 and server.applications == 2
 
 
@@ -457,7 +457,7 @@ def test_without_resending_the_race_is_a_timeout(sim):
 def test_readings_match_the_model_in_both_frames(sim, frame):
     with fake(sim) as server, make_arm(server, eef_frame=frame) as arm:
         x = arm.reset()
-        np.testing.assert_array_equal(x, X0)
+        np.testing.assert_allclose(x, X0, atol=1e-3)  # measured (settled, read back in radians)
         assert server.relative_velocity == 0.1
         attached = [c for c in server.commands if c.startswith("TFtrans")]
         assert attached == ([kst.encode_tool_frame([0.0, 0.0, R_TCP_OFFSET])] if frame == "tcp" else [])
@@ -536,7 +536,11 @@ def test_start_mismatch_refuses_to_move():
 def test_within_start_tolerance_is_accepted():
     near = physics_env(x0=X0 + 0.05)
     with fake(near) as server, make_arm(server, start_tolerance=0.1) as arm:
-        np.testing.assert_array_equal(arm.reset(), X0)  # exact_start: the learner's x0
+        x = arm.reset()  # the measured joints, near x0
+        np.testing.assert_allclose(x, X0, atol=1e-3)
+        np.testing.assert_array_equal(arm.measured_start, x)
+    with fake(near) as server, make_arm(server, start_tolerance=0.1, exact_start=True) as arm:
+        np.testing.assert_allclose(arm.reset(), X0, atol=1e-3)  # exact_start: the learner's x0 itself
         np.testing.assert_allclose(arm.measured_start, X0, atol=1e-3)
     near.close()
 
@@ -648,7 +652,7 @@ def test_a_dropped_link_is_a_clean_error_and_there_is_no_reconnection_until_a_re
             arm.connect()  # the session is used up
         server.restart()
         arm.connect()  # after the restart: the arm is where it was last commanded
-        np.testing.assert_array_equal(arm.reset(), X0)
+        np.testing.assert_allclose(arm.reset(), X0, atol=1e-3)
         arm.close()
         arm.close()  # idempotent
     assert server.connections == 2

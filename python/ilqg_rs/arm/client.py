@@ -136,9 +136,13 @@ class KstArm:
             the arm stopped where it was); the first ``reset()`` then brings the arm back to
             ``x0`` in envelope-limited moves. False (default): such joints are refused.
         exact_start: ``reset()`` returns ``x0`` itself once the measured joints are within
-            ``start_tolerance`` of it (``ilqg_rs.learn`` requires the start state to equal
-            ``learner.x0``); the measured joints are in :attr:`measured_start`. False: return
-            the measured joints.
+            ``start_tolerance`` of it (the measured joints are in :attr:`measured_start`).
+            False (default): return the measured joints, as they are (``ilqg_rs.learn``
+            accepts measured starts within its own ``start_tolerance`` of ``learner.x0``).
+        between_rollouts: ``"return"`` (default): ``reset()`` moves the arm back to ``x0``;
+            ``"stay"``: it stays where it is and the next rollout starts there (no move back:
+            much less motion; ``learn`` then needs a ``start_tolerance`` that admits such
+            starts, e.g. ``math.inf``).
         eef_frame: the frame ``Eef_pos`` reports: ``"flange"`` (default; the client adds the
             tool offsets with the reported orientation) or ``"tcp"``: the client attaches a tool
             frame translated by ``tcp_offset`` on the controller (``TFtrans``, KST 1.7) when it
@@ -178,7 +182,8 @@ class KstArm:
         resend_after: float | None = 0.5,
         time_scale: float = 1.0,
         start_tolerance: float = 0.1,
-        exact_start: bool = True,
+        exact_start: bool = False,
+        between_rollouts: str = "return",
         return_to_start: bool = False,
         eef_frame: str = "flange",
         decimals: int = kst.DEFAULT_DECIMALS,
@@ -212,6 +217,9 @@ class KstArm:
         self.host, self.port = host, int(port)
         self.relative_velocity = float(relative_velocity)
         self.exact_start = bool(exact_start)
+        if between_rollouts not in ("return", "stay"):
+            raise ValueError(f"between_rollouts: expected 'return' or 'stay', got {between_rollouts!r}")
+        self.between_rollouts = between_rollouts
         self.return_to_start = bool(return_to_start)
         self.eef_frame = eef_frame
         self.decimals = int(decimals)
@@ -261,6 +269,9 @@ class KstArm:
         self.last_command: np.ndarray | None = None
         #: Moves commanded so far (``reset`` moves included).
         self.moves = 0
+        #: Seconds of motion measured so far: from each ``doPTPinJS``'s acknowledgement to the
+        #: end of its move, in the controller's time (divided by ``time_scale``).
+        self.motion_time = 0.0
         #: Commands sent again because the server lost them (see ``resend_after``).
         self.resends = 0
         if connect:
@@ -597,7 +608,8 @@ class KstArm:
     # ---------------------------------------------------------------- environment protocol
 
     def reset(self) -> np.ndarray:
-        """Moves the arm back to ``x0`` and returns the start state (degrees).
+        """Moves the arm back to ``x0`` and returns the start state (degrees); with
+        ``between_rollouts="stay"``, after the first move, measures the joints where the arm is.
 
         The way back passes the envelope too: when the direct move is outside it (e.g. farther
         than ``max_step``), the arm goes back in several moves. Returns ``x0``
@@ -611,6 +623,8 @@ class KstArm:
         self._require_link()
         x0 = self.x0
         assert x0 is not None  # set on the first connection
+        if self.between_rollouts == "stay" and self.moves > 0:
+            return self.measure()
         x = self._current()
         for _ in range(64):
             commanded = self._last_target is not None and np.array_equal(self._last_target, self._wire_degrees(x0))
@@ -737,6 +751,7 @@ class KstArm:
         self._command_ack(kst.encode_joint_target(radians, self.decimals))
         self.last_command = self._last_target = target
         self._check_ack(kst.CMD_PTP_JOINTS, self._exchange(kst.CMD_PTP_JOINTS, self.reply_timeout))
+        started = time.monotonic()
         context = "waiting for the end of the move (doPTPinJS)"
         try:
             end = self._read(timeout, context, keep_on_timeout=True)
@@ -751,6 +766,7 @@ class KstArm:
                 )
             ) from None
         self._check_ack(kst.CMD_PTP_JOINTS + " (end of the move)", end)
+        self.motion_time += (time.monotonic() - started) / self.time_scale
         self.moves += 1
         return self.measure()
 

@@ -243,10 +243,10 @@ class IiwaPositioning:
             learner then sees noisy joints and tool points; the truth stays in the ``true_``
             fields of :meth:`rollouts` and in :attr:`true_state`.
         noise_seed: the seed of the measurement noise (None: fresh entropy).
-        return_to_start: whether ``reset()`` (and every rollout) goes back to ``x0`` first
-            (default); with False the arm stays where it is and the next rollout starts there
-            (no move back: shorter motion, but starts far from ``x0``: ``learn`` then needs a
-            ``start_tolerance`` that admits them).
+        between_rollouts: ``"return"`` (default): ``reset()`` and every rollout go back to
+            ``x0`` first; ``"stay"``: the arm stays where it is and the next rollout starts there
+            (no move back: much less motion, but starts far from ``x0``: ``learn`` then needs a
+            ``start_tolerance`` that admits them, e.g. ``math.inf``).
     """
 
     def __init__(
@@ -266,7 +266,7 @@ class IiwaPositioning:
         n_threads: int | None = None,
         noise: MeasurementNoise | None = None,
         noise_seed: int | None = None,
-        return_to_start: bool = True,
+        between_rollouts: str = "return",
     ):
         if mode not in _MODES:
             raise ValueError(f"mode: expected one of {_MODES}, got {mode!r}")
@@ -354,7 +354,9 @@ class IiwaPositioning:
         self._pool: Any = None  # mujoco.rollout.Rollout, made on the first batched physics call
         if mode == "physics":
             self._setup_physics()
-        self.return_to_start: bool = bool(return_to_start)
+        if between_rollouts not in ("return", "stay"):
+            raise ValueError(f"between_rollouts: expected 'return' or 'stay', got {between_rollouts!r}")
+        self.between_rollouts: str = between_rollouts
         self._pose: np.ndarray = self.x0.copy()  # the true joints at the end of the last move, for the motion time
         # The arm starts at rest at x0 (with a start scatter, near it).
         self._true: np.ndarray = self._noise.start(self.x0)
@@ -398,8 +400,8 @@ class IiwaPositioning:
     def reset(self) -> np.ndarray:
         """Put the arm back at ``x0`` (at rest; with a start scatter, near it); returns the
         measured joints (n,) degrees (``x0`` itself without noise). With
-        ``return_to_start=False`` the arm stays where it is (its joints are measured again)."""
-        if not self.return_to_start:
+        ``between_rollouts="stay"`` the arm stays where it is (its joints are measured again)."""
+        if self.between_rollouts == "stay":
             return self._report(self._true)
         self.motion_time += float(self.move_duration(self._pose, self.x0))
         self._true = self._noise.start(self.x0)
@@ -498,7 +500,7 @@ class IiwaPositioning:
         if batch < 1:
             raise ValueError(f"noise: expected shape (N, {horizon}, {m}) with N >= 1, got {noise.shape}")
 
-        if self.return_to_start:
+        if self.between_rollouts == "return":
             true0 = self._noise.start(self.x0, batch)
             sim = np.array([self._rest_state(x) for x in true0]) if self.mode == "physics" else None
             parts = [self._simulate(controller, noise, true0, sim)]
