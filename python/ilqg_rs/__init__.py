@@ -12,6 +12,7 @@ from __future__ import annotations
 from ilqg_rs._core import (
     DEFAULT_ALPHA,
     DEFAULT_V,
+    EPSILON_MIN,
     ETA_MAX,
     ETA_MIN,
     EnvelopeViolation,
@@ -38,13 +39,14 @@ from ilqg_rs.environment import (
     RolloutBatch,
 )
 from ilqg_rs.history import History
-from ilqg_rs.learner import Learner
+from ilqg_rs.learner import Learner, LearnerResult
 from ilqg_rs.loop import learn
 from ilqg_rs.trajectories import Trajectories, run_rollouts
 
 __all__ = [
     "DEFAULT_ALPHA",
     "DEFAULT_V",
+    "EPSILON_MIN",
     "ETA_MAX",
     "ETA_MIN",
     "BatchedRollouts",
@@ -55,6 +57,7 @@ __all__ = [
     "HasJointLimits",
     "History",
     "Learner",
+    "LearnerResult",
     "LinearGaussian",
     "LocalModel",
     "NotPositiveDefinite",

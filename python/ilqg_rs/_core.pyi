@@ -40,6 +40,7 @@ __all__ = [
     "EnvelopeViolation",
     "ETA_MIN",
     "ETA_MAX",
+    "EPSILON_MIN",
     "DEFAULT_ALPHA",
     "DEFAULT_V",
 ]
@@ -54,6 +55,9 @@ ETA_MIN: Final = 1e-08
 """Smallest eta the eta search tries (it grows eta by 10 from here until Q_uu is PD)."""
 ETA_MAX: Final = 1e16
 """Largest eta the eta search tries; a large eta returns (nearly) the old controller."""
+EPSILON_MIN: Final = 1e-06
+"""The smallest KL bound the line search goes down to after rejections (the KL's rounding
+noise: a smaller bound changes nothing)."""
 DEFAULT_V: Final = 0.1
 """The paper's ``v`` of the distance cost ``l(d) = d^2 + v log(d^2 + alpha)``."""
 DEFAULT_ALPHA: Final = 1e-7
@@ -501,6 +505,10 @@ class Learner:
     @property
     def iteration(self) -> int:
         """Completed iterations (0 at the start)."""
+    @property
+    def rollouts(self) -> int:
+        """Rollouts told so far (``tell`` and ``evaluate``): every batch and every noise-free
+        evaluation of a candidate."""
     @property
     def seed(self) -> int:
         """The noise seed (the drawn one when none was given)."""

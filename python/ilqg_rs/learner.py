@@ -7,13 +7,59 @@ writes floats with round-trip precision), versioned, safe to load, readable by e
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
+from typing import Any
+
+import numpy as np
 
 from ilqg_rs import _core
 from ilqg_rs._json import from_json, to_json
 
 _FORMAT = "ilqg_rs.Learner"
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerResult:
+    """What a learner has found so far (:attr:`Learner.result`), in the spirit of pycma's
+    ``CMAEvolutionStrategy.result``.
+
+    Attributes:
+        controller: the controller kept (with the line search: the best one measured
+            noise-free; it carries the learner's envelope, if any).
+        mean_actions: its noise-free commands ``(T, m)`` from the start ``x0`` (the mean of
+            ``controller`` along its own mean trajectory; for a learner whose actions are the
+            next state, ``mean_actions[-1]`` is the pose it ends at).
+        cost: its noise-free score (``c_T``, or ``sum_t c_t`` with ``score="total"``) as last
+            measured; None before the line search measured one.
+        distance: its final distance (mm) where the learner knows it: the "task" model, from
+            the noise-free tool points it kept (the mean distance of the tool points to
+            ``targets``); None for the scalar-cost models (``ilqg_rs.learn``'s ``History``
+            has the distances).
+        iterations: completed iterations.
+        rollouts: rollouts the learner was told about: every batch and every noise-free
+            evaluation (``ilqg_rs.learn``'s confirmation rollouts are counted in its
+            ``History.rollouts`` only).
+        epsilon: the current KL bound.
+    """
+
+    controller: _core.LinearGaussian
+    mean_actions: np.ndarray
+    cost: float | None
+    distance: float | None
+    iterations: int
+    rollouts: int
+    epsilon: float
+
+    def __repr__(self) -> str:
+        cost = "None" if self.cost is None else f"{self.cost:.6g}"
+        distance = "None" if self.distance is None else f"{self.distance:.6g} mm"
+        return (
+            f"LearnerResult(distance={distance}, cost={cost}, iterations={self.iterations}, "
+            f"rollouts={self.rollouts}, epsilon={self.epsilon:.3g})"
+        )
 
 
 class Learner(_core.Learner):
@@ -88,3 +134,93 @@ class Learner(_core.Learner):
         learner = cls.__new__(cls, state["config"]["x0"])
         learner.__setstate__(state)
         return learner
+
+    # ---------------------------------------------------------------- pycma's conveniences
+
+    @property
+    def result(self) -> LearnerResult:
+        """The controller kept, its noise-free score and (task model) distance, and the
+        iterations and rollouts used: a :class:`LearnerResult`."""
+        controller = self.controller
+        x = np.asarray(self.x0, dtype=np.float64)
+        actions = []
+        for t in range(self.horizon):
+            u = np.asarray(controller.act(t, x), dtype=np.float64)
+            actions.append(u)
+            if u.shape == x.shape:
+                x = u  # the action is the next state (the iiwa's convention)
+        return LearnerResult(
+            controller=controller,
+            mean_actions=np.array(actions),
+            cost=self.baseline_cost,
+            distance=self._known_distance(),
+            iterations=self.iteration,
+            rollouts=self.rollouts,
+            epsilon=self.epsilon,
+        )
+
+    def stop(
+        self,
+        *,
+        tolerance: float | None = None,
+        max_iterations: int | None = None,
+        max_rollouts: int | None = None,
+        max_cost: float | None = None,
+    ) -> dict[str, Any]:
+        """Why learning should stop now, as pycma's ``stop()``: a dict of the criteria met
+        (empty, so false, while learning should go on).
+
+        Always checked: ``"epsilon_floor"``, the KL bound has reached its floor
+        after repeated rejections (``ilqg_rs.EPSILON_MIN``: smaller steps change nothing). The others only when given:
+
+        Args:
+            tolerance: mm; met when the learner knows its distance (:attr:`result`) and it is
+                below. On noisy measurements ``ilqg_rs.learn`` confirms a success by repeated
+                rollouts first: prefer its ``History.converged``.
+            max_iterations: met once this many iterations are done.
+            max_rollouts: met once this many rollouts were told.
+            max_cost: met when the noise-free score kept is below (the scalar-cost models'
+                counterpart of ``tolerance``: with the distance cost, ``distance_cost(tol)``).
+
+        Returns:
+            criterion -> the value that met it, e.g. ``{"tolerance": 0.1}``. Nothing is
+            reported while line search candidates await ``evaluate``.
+
+        Raises:
+            ValueError: a criterion that is not a positive number.
+        """
+        for name, value in (("tolerance", tolerance), ("max_cost", max_cost)):
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)
+            ):
+                raise ValueError(f"{name}: expected a finite number or None, got {value!r}")
+        if tolerance is not None and tolerance <= 0:
+            raise ValueError(f"tolerance: expected a distance > 0 (mm), got {tolerance!r}")
+        for name, count in (("max_iterations", max_iterations), ("max_rollouts", max_rollouts)):
+            if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
+                raise ValueError(f"{name}: expected a positive integer or None, got {count!r}")
+        met: dict[str, Any] = {}
+        if self.candidates:
+            return met  # an iteration is half done: evaluate() first
+        if self.epsilon <= _core.EPSILON_MIN:
+            met["epsilon_floor"] = _core.EPSILON_MIN
+        if tolerance is not None:
+            distance = self._known_distance()
+            if distance is not None and distance < tolerance:
+                met["tolerance"] = tolerance
+        if max_iterations is not None and self.iteration >= max_iterations:
+            met["max_iterations"] = max_iterations
+        if max_rollouts is not None and self.rollouts >= max_rollouts:
+            met["max_rollouts"] = max_rollouts
+        if max_cost is not None and self.baseline_cost is not None and self.baseline_cost < max_cost:
+            met["max_cost"] = max_cost
+        return met
+
+    def _known_distance(self) -> float | None:
+        """The kept controller's final distance from the task model's reference rollout."""
+        reference = self.reference
+        targets = self.targets
+        if reference is None or targets is None:
+            return None
+        points = np.asarray(reference[1], dtype=np.float64)[-1]
+        return float(np.mean(np.linalg.norm(points - np.asarray(targets), axis=1)))

@@ -155,6 +155,10 @@ pub struct Learner {
     baseline_cost: Option<f64>,
     /// Noise-free rollout of the current controller ("task" model with the line search).
     reference: Option<Reference>,
+    /// Rollouts this learner was told about: every batch and every noise-free evaluation
+    /// (absent from states written before it was counted: 0).
+    #[serde(default)]
+    rollouts: usize,
 }
 
 impl Learner {
@@ -177,6 +181,7 @@ impl Learner {
             pending: None,
             baseline_cost: None,
             reference: None,
+            rollouts: 0,
         })
     }
 
@@ -451,6 +456,7 @@ impl Learner {
         }
         self.baseline_cost = Some(kept_cost);
         self.iteration += 1;
+        self.rollouts += pending.batch_size + count;
         Ok(Update {
             iteration: self.iteration,
             step_rule: StepRule::LineSearch,
@@ -561,6 +567,7 @@ impl Learner {
         self.controller = sol.controller;
         self.eta = Some(sol.eta);
         self.iteration += 1;
+        self.rollouts += rollouts;
         Update {
             iteration: self.iteration,
             step_rule: self.config.step_rule,
@@ -602,6 +609,10 @@ impl Learner {
         self.iteration
     }
     /// Noise-free score of the current controller (line search), once measured.
+    /// Rollouts told so far: every batch and every noise-free evaluation.
+    pub fn rollouts(&self) -> usize {
+        self.rollouts
+    }
     pub fn baseline_cost(&self) -> Option<f64> {
         self.baseline_cost
     }

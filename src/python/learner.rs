@@ -232,6 +232,11 @@ impl PyLearner {
     fn iteration(&self, py: Python<'_>) -> usize {
         self.lock(py).iteration()
     }
+    /// Rollouts told so far: every batch and every noise-free evaluation.
+    #[getter]
+    fn rollouts(&self, py: Python<'_>) -> usize {
+        self.lock(py).rollouts()
+    }
     #[getter]
     fn seed(&self, py: Python<'_>) -> u64 {
         self.config(py, |c| c.seed)
@@ -487,14 +492,16 @@ impl PyLearner {
         let learner = self.lock(py);
         let c = learner.config();
         format!(
-            "Learner(n={}, m={}, horizon={}, n_samples={}, step_rule='{}', cost_model='{}', iteration={}, epsilon={:.3e})",
+            "Learner(n={}, m={}, horizon={}, n_samples={}, step_rule='{}', cost_model='{}', seed={}, iteration={}, rollouts={}, epsilon={:.3e})",
             learner.state_dim(),
             learner.action_dim(),
             c.horizon,
             c.n_samples,
             c.step_rule.name(),
             c.cost_model.name(),
+            c.seed,
             learner.iteration(),
+            learner.rollouts(),
             learner.epsilon()
         )
     }

@@ -38,6 +38,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("EnvelopeViolation", m.py().get_type::<EnvelopeViolation>())?;
     m.add("ETA_MIN", crate::eta::ETA_MIN)?;
     m.add("ETA_MAX", crate::eta::ETA_MAX)?;
+    m.add("EPSILON_MIN", crate::eta::KL_NOISE)?;
     m.add("DEFAULT_V", crate::DEFAULT_V)?;
     m.add("DEFAULT_ALPHA", crate::DEFAULT_ALPHA)?;
     Ok(())
