@@ -14,6 +14,14 @@ builds the environment and an :class:`ilqg_rs.Learner` from plain parameters and
 * any option of the environment: ``mode`` (``"kinematic"`` or ``"physics"``), ``settle_time``,
   ``tcp_offset``, ...
 
+Any environment instead of the iiwa: ``run(..., env=factory)`` or ``env={"name": factory,
+...}``. A factory is called with the grid's environment options as keyword arguments (the names
+its signature takes) and returns an :class:`ilqg_rs.Environment` (with ``x0``, else its
+``reset()`` is the learner's start; ``target_points`` for the task model); the rows'
+``situation`` column holds your names (a single factory's name is its ``__name__``). With a
+process pool the factories must pickle (module-level functions or classes, not lambdas); build
+a Gymnasium environment inside such a function and return ``ilqg_rs.envs.from_gymnasium(...)``.
+
 Runs go through any ``concurrent.futures.Executor`` (a process pool over all cores by default)
 or a Dask ``distributed.Client``. Rows are appended to a JSON-lines file as each run ends, so
 an interrupted study resumes where it stopped; a run that raises becomes a row with its error.
@@ -102,6 +110,63 @@ def _env_parameters() -> tuple[str, ...]:
     return tuple(inspect.signature(IiwaPositioning).parameters)
 
 
+def _factory_parameters(factory: Any) -> tuple[str, ...] | None:
+    """The keyword arguments an environment factory takes; None when it takes any (``**``)."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return None
+    return tuple(p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+
+
+def _environments(env: Any, situations: Iterable[str] | None) -> tuple[dict[str, Any] | None, list[str] | None]:
+    """``run``'s ``env`` as a mapping of names to factories (None: the iiwa), and the
+    situations it implies."""
+    if env is None:
+        return None, None if situations is None else ([situations] if isinstance(situations, str) else list(situations))
+    if isinstance(env, Mapping):
+        factories = dict(env)
+        if not factories:
+            raise ValueError("env: expected at least one name -> factory")
+    elif callable(env):
+        factories = {getattr(env, "__name__", type(env).__name__): env}
+    else:
+        raise TypeError(
+            f"env: expected a factory (callable) or a mapping of names to factories, got {type(env).__name__}"
+        )
+    for name, factory in factories.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"env: names must be non-empty strings, got {name!r}")
+        if not callable(factory):
+            raise TypeError(f"env: the factory of {name!r} is not callable ({type(factory).__name__})")
+    if situations is None:
+        return factories, list(factories)
+    chosen = [situations] if isinstance(situations, str) else list(situations)
+    unknown = [name for name in chosen if name not in factories]
+    if unknown:
+        raise ValueError(f"situations: {unknown} are not among the environments {sorted(factories)}")
+    return factories, chosen
+
+
+def _check_env_names(names: Iterable[str], factories: Mapping[str, Any]) -> None:
+    """Every name of the grid is a Learner/learn argument or one every factory takes."""
+    learner = set(_learner_parameters()) | set(_LEARN_PARAMETERS)
+    for name in names:
+        if name in _RESERVED:
+            raise ValueError(f"grid: {name!r} is set by run(..., {name}s=...), not by the grid")
+        if name in learner:
+            continue
+        for label, factory in factories.items():
+            accepted = _factory_parameters(factory)
+            if accepted is not None and name not in accepted:
+                raise ValueError(
+                    f"grid: unknown parameter {name!r}; expected a Learner argument, a learn/cost argument "
+                    f"{list(_LEARN_PARAMETERS)} or an argument of the environment factory {label!r} {sorted(accepted)}"
+                )
+
+
 def _check_names(names: Iterable[str]) -> None:
     known = set(_learner_parameters()) | set(_LEARN_PARAMETERS) | set(_env_parameters())
     for name in names:
@@ -118,16 +183,21 @@ def _check_names(names: Iterable[str]) -> None:
 def expand(
     grid: Mapping[str, Sequence[Any]],
     seeds: int | Iterable[int] = 3,
-    situations: Iterable[str] = ("S", "R"),
+    situations: Iterable[str] | None = None,
     fixed: Mapping[str, Any] | None = None,
+    *,
+    env: Any = None,
 ) -> list[dict[str, Any]]:
     """The runs of a study: the Cartesian product of the grid's values x seeds x situations.
 
     Args:
         grid: parameter name -> list of values (a scalar counts as one value).
         seeds: a count (``range(seeds)``) or the seeds themselves.
-        situations: names for ``IiwaPositioning.situation``.
+        situations: names for ``IiwaPositioning.situation`` (None: ``("S", "R")``), or, with
+            ``env``, some of its names (None: all).
         fixed: parameters shared by every run (e.g. ``{"mode": "kinematic"}``).
+        env: an environment factory or a mapping of names to factories (see the module
+            docstring); None: the bundled iiwa.
 
     Returns:
         one dict per run: ``{"situation", "seed", **fixed, **grid point}``, in the order
@@ -142,7 +212,11 @@ def expand(
         name: list(values) if isinstance(values, (list, tuple, range, np.ndarray)) else [values]
         for name, values in grid.items()
     }
-    _check_names(list(grid) + list(fixed))
+    factories, chosen = _environments(env, situations)
+    if factories is None:
+        _check_names(list(grid) + list(fixed))
+    else:
+        _check_env_names(list(grid) + list(fixed), factories)
     both = sorted(set(grid) & set(fixed))
     if both:
         raise ValueError(f"fixed: {both} are also in the grid")
@@ -150,7 +224,7 @@ def expand(
         if not values:
             raise ValueError(f"grid: {name!r} has no values")
     seeds = list(range(seeds)) if isinstance(seeds, (int, np.integer)) else [int(s) for s in seeds]
-    situations = [situations] if isinstance(situations, str) else list(situations)
+    situations = chosen if chosen is not None else ["S", "R"]
     if not seeds or not situations:
         raise ValueError("seeds, situations: expected at least one of each")
     names = list(grid)
@@ -180,13 +254,15 @@ def run_key(spec: Mapping[str, Any]) -> str:
     return json.dumps(_key_value(plain(dict(spec))), sort_keys=True)
 
 
-def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
+def run_one(spec: Mapping[str, Any], factory: Any = None) -> dict[str, Any]:
     """Runs one setting; never raises for a failing run (the row carries the error).
 
     Module-level and built from plain values so that it pickles to any worker.
 
     Args:
         spec: ``situation``, ``seed`` and the parameters (see the module docstring).
+        factory: the environment factory of this run (called with the spec's environment
+            options); None: ``IiwaPositioning.situation(spec["situation"], ...)``.
 
     Returns:
         the row: the spec's items, then ``converged``, ``iterations`` (to the tolerance; None
@@ -203,27 +279,38 @@ def run_one(spec: Mapping[str, Any]) -> dict[str, Any]:
     row["converged"] = False
     start = time.perf_counter()
     try:
-        learner_names, env_names = set(_learner_parameters()), set(_env_parameters())
+        learner_names = set(_learner_parameters())
+        if factory is None:
+            env_names = set(_env_parameters())
+        else:  # what is neither the learner's nor learn's is the factory's
+            env_names = set(spec) - learner_names - set(_LEARN_PARAMETERS) - set(_RESERVED)
         learner_options = {k: v for k, v in spec.items() if k in learner_names}
         learn_options = {k: v for k, v in spec.items() if k in _LEARN_PARAMETERS}
         env_options = {k: v for k, v in spec.items() if k in env_names}
         unknown = set(spec) - learner_names - env_names - set(_LEARN_PARAMETERS) - set(_RESERVED)
         if unknown:
             raise ValueError(f"unknown parameters {sorted(unknown)}")
-        if env_options.get("mode") == "physics":
-            # The study runs in parallel over runs: one simulation thread per run.
-            env_options.setdefault("n_threads", 1)
-        env = IiwaPositioning.situation(spec["situation"], **env_options)
+        if factory is not None:
+            env = factory(**env_options)
+        else:
+            if env_options.get("mode") == "physics":
+                # The study runs in parallel over runs: one simulation thread per run.
+                env_options.setdefault("n_threads", 1)
+            env = IiwaPositioning.situation(spec["situation"], **env_options)
         try:
             if learner_options.get("cost_model") == "task":
                 learner_options.setdefault("targets", env.target_points)
                 for name in ("v", "alpha"):
                     if name in learn_options:
                         learner_options[name] = learn_options[name]
-            learner = ilqg_rs.Learner(env.x0, seed=int(spec["seed"]), **learner_options)
+            x0 = getattr(env, "x0", None)
+            x0 = env.reset() if x0 is None else x0
+            learner = ilqg_rs.Learner(x0, seed=int(spec["seed"]), **learner_options)
             history = ilqg_rs.learn(env, learner, progress=False, **learn_options)
         finally:
-            env.close()
+            close = getattr(env, "close", None)
+            if close is not None:
+                close()
         row.update(
             converged=bool(history.converged),
             iterations=history.iterations if history.converged else None,
@@ -296,10 +383,11 @@ def _frame(rows: list[dict[str, Any]], columns: list[str]):
 def run(
     grid: Mapping[str, Sequence[Any]],
     seeds: int | Iterable[int] = 3,
-    situations: Iterable[str] = ("S", "R"),
+    situations: Iterable[str] | None = None,
     executor: Any = None,
     path: str | os.PathLike[str] | None = None,
     *,
+    env: Any = None,
     fixed: Mapping[str, Any] | None = None,
     max_workers: int | None = None,
     progress: bool = True,
@@ -310,12 +398,15 @@ def run(
     Args:
         grid: parameter name -> list of values (see the module docstring for the names).
         seeds: a count (seeds ``0 .. seeds-1``) or the seeds; the Learner's noise seed.
-        situations: ``"S"``, ``"R"`` (``IiwaPositioning.situation``).
+        situations: ``"S"``, ``"R"`` (``IiwaPositioning.situation``; None: both), or with
+            ``env`` some of its names (None: all).
         executor: a ``concurrent.futures.Executor`` (thread or process pool, a Dask
             ``client.get_executor()``) or a Dask ``distributed.Client``; None: a process pool
             of ``max_workers`` (default all cores), shut down at the end.
         path: a JSON-lines file; each finished run is appended at once, and the runs already
             in the file are not run again (resume). None: nothing is written.
+        env: an environment factory, or a mapping of names to factories, instead of the
+            bundled iiwa; the names label the rows (``situation``). See the module docstring.
         fixed: parameters shared by all runs, recorded in every row (e.g. ``{"mode":
             "kinematic"}``).
         max_workers: the default pool's size.
@@ -331,9 +422,10 @@ def run(
 
     Raises:
         ValueError: a bad grid (see :func:`expand`).
-        TypeError: an executor of another kind.
+        TypeError: an executor of another kind; an ``env`` that is not a factory.
     """
-    specs = expand(grid, seeds=seeds, situations=situations, fixed=fixed)
+    specs = expand(grid, seeds=seeds, situations=situations, fixed=fixed, env=env)
+    factories, _ = _environments(env, situations)
     keys = [run_key(spec) for spec in specs]
     if len(set(keys)) != len(keys):
         raise ValueError("grid: the same run appears twice (repeated values?)")
@@ -364,7 +456,10 @@ def run(
     try:
         for key, spec in todo:
             assert pool is not None  # made above whenever there is something to run
-            futures[pool.submit(run_one, spec)] = (key, spec)
+            if factories is None:
+                futures[pool.submit(run_one, spec)] = (key, spec)
+            else:
+                futures[pool.submit(run_one, spec, factories[spec["situation"]])] = (key, spec)
         for future in cf.as_completed(futures):
             key, spec = futures[future]
             try:
