@@ -51,7 +51,7 @@ import numpy as np
 
 from ilqg_rs._core import DEFAULT_ALPHA, DEFAULT_V
 from ilqg_rs._json import json_default, plain
-from ilqg_rs.tables import count_converged, style_table_i, summarize, table_i, to_markdown
+from ilqg_rs.tables import count_converged, paper_table_i, style_table_i, summarize, table_i, to_latex, to_markdown
 
 __all__ = [
     "PAPER_CHOICE",
@@ -60,11 +60,13 @@ __all__ = [
     "count_converged",
     "expand",
     "load",
+    "paper_table_i",
     "run",
     "run_one",
     "style_table_i",
     "summarize",
     "table_i",
+    "to_latex",
     "to_markdown",
 ]
 

@@ -5,15 +5,32 @@ aggregates the seeds of each setting by majority, :func:`count_converged` counts
 that converge, :func:`table_i` lays them out as the paper's Table I (per ``cov_ini`` block, rows
 ``v`` x ``epsilon``, columns ``alpha``), and :func:`to_markdown` and :func:`style_table_i`
 render it. ``ilqg_rs.study`` re-exports all five.
+
+The paper's own Table I ships with the package (:func:`paper_table_i`): Guérin, Gibaru,
+Nyiri and Thiery (2016) ran each of the 81 settings once on situation S (all joints at 0°,
+target (500, 500, 500) mm), N = 40 samples, at most 16 iterations to 0.1 mm, in V-REP; 16
+settings converged, the best in 8 iterations (``cov_ini = 1, v = 0.1, epsilon = 1e4,
+alpha = 1e-7``). ``table_i(frame, compare="paper")`` puts each of our cells beside the paper's,
+and :func:`to_latex` writes a table for a paper of your own.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from importlib import resources
 from typing import Any
 
-__all__ = ["TABLE_AXES", "count_converged", "style_table_i", "summarize", "table_i", "to_markdown"]
+__all__ = [
+    "TABLE_AXES",
+    "count_converged",
+    "paper_table_i",
+    "style_table_i",
+    "summarize",
+    "table_i",
+    "to_latex",
+    "to_markdown",
+]
 
 #: The columns that make a setting of the paper's grid.
 TABLE_AXES = ("cov_ini", "v", "epsilon", "alpha")
@@ -92,6 +109,8 @@ def count_converged(frame, situation: str | None = None, by: Sequence[str] = TAB
 def _format_number(value: float) -> str:
     if value is None or not math.isfinite(value):
         return "–"
+    if value >= 1e4:  # 10 m and more: a divergent run
+        return f"{value:.0e}"
     if value >= 100:
         return f"{value:.0f}"
     if value >= 1:
@@ -103,7 +122,40 @@ def _format_iterations(value: float) -> str:
     return f"{value:g}"
 
 
-def table_i(frame, situation: str | None = None, mark: str = " ✓"):
+def paper_table_i():
+    """The paper's Table I: one row per setting (81), one run each on situation S.
+
+    Returns:
+        a DataFrame with the setting (``cov_ini``, ``v``, ``epsilon``, ``alpha``),
+        ``converged`` (0.1 mm within 16 iterations), ``iterations`` (the iterations to 0.1 mm
+        where it converged, else NaN) and ``remaining_mm`` (the distance left after 16
+        iterations where it did not, else NaN; ``1e11`` is the paper's one divergent run).
+    """
+    import pandas as pd
+
+    with resources.files("ilqg_rs").joinpath("data/paper_table_i.csv").open(encoding="utf-8") as handle:
+        frame = pd.read_csv(handle)
+    for column in (*TABLE_AXES, "iterations", "remaining_mm"):
+        frame[column] = frame[column].astype(float)
+    frame["converged"] = frame["converged"].astype(bool)
+    return frame
+
+
+def _paper_cells(mark: str):
+    """The paper's cells in :func:`table_i`'s layout (strings), and its converged cells."""
+    paper = paper_table_i().set_index(list(TABLE_AXES))
+    value = paper["iterations"].where(paper["converged"], paper["remaining_mm"])
+    text = [
+        _format_iterations(v) + mark if ok else _format_number(v)
+        for v, ok in zip(value, paper["converged"], strict=True)
+    ]
+    cells = paper.assign(text=text)["text"].unstack("alpha")
+    converged = paper["converged"].unstack("alpha")
+    order = sorted(cells.columns, reverse=True)
+    return cells[order], converged[order]
+
+
+def table_i(frame, situation: str | None = None, mark: str = " ✓", compare: str | None = None):
     """The paper's Table I layout: rows ``(cov_ini, v, epsilon)``, columns ``alpha``.
 
     A cell is the median iterations to the tolerance (0.1 mm), followed by ``mark``, where the
@@ -114,12 +166,22 @@ def table_i(frame, situation: str | None = None, mark: str = " ✓"):
         frame: rows of :func:`ilqg_rs.study.run` with columns ``cov_ini``, ``v``, ``epsilon``, ``alpha``.
         situation: the situation to show (required when the frame has several).
         mark: appended to converged cells.
+        compare: ``"paper"``: each cell reads ``ours / paper's`` (:func:`paper_table_i`; the
+            paper ran situation S once per setting); a setting the paper did not run shows
+            ``–`` on its side.
 
     Returns:
         a DataFrame of strings; index ``(cov_ini, v, epsilon)``, columns ``alpha``.
         ``.attrs["converged"]`` holds the boolean table of converged cells, ``.attrs["values"]``
-        the numbers, ``.attrs["count"]``/``.attrs["settings"]`` the converged and total settings.
+        the numbers, ``.attrs["count"]``/``.attrs["settings"]`` the converged and total settings;
+        with ``compare="paper"`` also ``.attrs["paper_converged"]`` (the paper's converged cells
+        of these settings) and ``.attrs["paper_count"]`` (how many).
+
+    Raises:
+        ValueError: several situations and none chosen; a ``compare`` other than ``"paper"``.
     """
+    if compare not in (None, "paper"):
+        raise ValueError(f"compare: expected None or 'paper', got {compare!r}")
     if situation is None and "situation" in frame and frame["situation"].nunique() > 1:
         raise ValueError(f"situation: the frame has several ({sorted(frame['situation'].unique())}); choose one")
     summary = summarize(frame, by=TABLE_AXES, situation=situation)
@@ -145,6 +207,16 @@ def table_i(frame, situation: str | None = None, mark: str = " ✓"):
     cells.attrs["count"] = int(summary["converged"].sum())
     cells.attrs["settings"] = len(summary)
     cells.attrs["situation"] = situation
+    if compare == "paper":
+        paper, paper_converged = _paper_cells(mark)
+        paper = paper.reindex(index=cells.index, columns=cells.columns)
+        paper_converged = paper_converged.reindex(index=cells.index, columns=cells.columns).fillna(False).astype(bool)
+        for row in cells.index:
+            for column in cells.columns:
+                theirs = paper.at[row, column]
+                cells.at[row, column] = f"{cells.at[row, column]} / {theirs if isinstance(theirs, str) else '–'}"
+        cells.attrs["paper_converged"] = paper_converged
+        cells.attrs["paper_count"] = int(paper_converged.to_numpy().sum())
     return cells
 
 
@@ -160,7 +232,6 @@ def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
     One table; the ``cov_ini`` value is written on the first row of its block; converged
     cells are bold (when ``bold``). A legend and the count of converged settings follow.
     """
-    converged = table.attrs.get("converged")
     names = list(table.index.names)
     header = [_md(name) for name in names] + [f"α = {_label(a)}" for a in table.columns]
     lines = []
@@ -168,26 +239,103 @@ def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
         lines += [f"**{title}**", ""]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "|".join(["---"] * len(names) + ["---:"] * len(table.columns)) + "|")
+    for _, labels, cells in _rendered_rows(table, lambda text: text, "**{}**" if bold else "{}"):
+        lines.append("| " + " | ".join(labels + cells) + " |")
+    if "count" in table.attrs:
+        lines += ["", _legend(table)]
+    return "\n".join(lines)
+
+
+def _rendered_rows(table, escape, bold: str):
+    """Per row of a :func:`table_i` table: whether a new block of the first index level starts,
+    the index labels (the first level only where its block starts) and the cells, escaped by
+    ``escape`` and, where converged, formatted by ``bold`` (a ``str.format`` pattern)."""
+    converged = table.attrs.get("converged")
     previous = None
     for index, row in table.iterrows():
         index = index if isinstance(index, tuple) else (index,)
-        labels = [_label(v) for v in index]
-        if previous is not None and index[0] == previous:
+        labels = [escape(_label(v)) for v in index]
+        starts = previous is None or index[0] != previous
+        if not starts:
             labels[0] = ""
         previous = index[0]
         cells = []
         for column in table.columns:
-            cell = str(row[column])
-            if bold and converged is not None and bool(converged.loc[index if len(index) > 1 else index[0], column]):
-                cell = f"**{cell}**"
+            cell = escape(str(row[column]))
+            if converged is not None and bool(converged.loc[index if len(index) > 1 else index[0], column]):
+                cell = bold.format(cell)
             cells.append(cell)
-        lines.append("| " + " | ".join(labels + cells) + " |")
-    if "count" in table.attrs:
-        lines += [
-            "",
-            f"Converged (majority of seeds): {table.attrs['count']}/{table.attrs['settings']} settings. "
-            "✓: median iterations to the tolerance; otherwise the median distance left (mm).",
-        ]
+        yield starts, labels, cells
+
+
+def _legend(table) -> str:
+    """The sentence under a rendered :func:`table_i` table."""
+    legend = (
+        f"Converged (majority of seeds): {table.attrs['count']}/{table.attrs['settings']} settings. "
+        "✓: median iterations to the tolerance; otherwise the median distance left (mm)."
+    )
+    if "paper_count" in table.attrs:
+        legend += (
+            f" Each cell: ours / the paper's (one run on situation S; {table.attrs['paper_count']}/"
+            f"{table.attrs['settings']} converged there)."
+        )
+    return legend
+
+
+_LATEX_SPECIAL = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}"}
+_LATEX_NAMES = {"cov_ini": r"$\Sigma_\mathrm{ini}$", "v": "$v$", "epsilon": r"$\epsilon$", "alpha": r"$\alpha$"}
+
+
+def _latex_number(value: Any) -> str:
+    """A number for LaTeX math: powers of ten below 0.01 as ``10^{-k}``."""
+    if isinstance(value, (int, float)) and 0 < value < 0.01:
+        exponent = math.log10(value)
+        if abs(exponent - round(exponent)) < 1e-9:
+            return f"10^{{{round(exponent)}}}"
+    return _label(value)
+
+
+def _latex(text: str) -> str:
+    text = "".join(_LATEX_SPECIAL.get(c, c) for c in text)
+    return text.replace("✓", r"\checkmark").replace("–", "--")
+
+
+def to_latex(table, caption: str | None = None, label: str | None = None, bold: bool = True) -> str:
+    r"""LaTeX of a :func:`table_i` table: a ``table`` with a ``booktabs`` ``tabular`` (the
+    preamble needs ``\usepackage{booktabs}``, and ``amssymb`` for ``\checkmark``).
+
+    The ``cov_ini`` value is written on the first row of its block, a ``\midrule`` between
+    blocks; converged cells are bold (when ``bold``). No jinja2 needed.
+
+    Args:
+        table: a :func:`table_i` table (with ``compare="paper"`` too).
+        caption: the caption; None: the legend of :func:`to_markdown`.
+        label: ``\label{...}``, if given.
+    """
+    names = list(table.index.names)
+    header = [_LATEX_NAMES.get(name, _latex(str(name))) for name in names]
+    header += [f"$\\alpha = {_latex_number(a)}$" for a in table.columns]
+    lines = [
+        r"\begin{table}",
+        r"\centering",
+        r"\begin{tabular}{" + "l" * len(names) + "r" * len(table.columns) + "}",
+        r"\toprule",
+        " & ".join(header) + r" \\",
+        r"\midrule",
+    ]
+    rows = _rendered_rows(table, _latex, r"\textbf{{{}}}" if bold else "{}")
+    for i, (block_starts, labels, cells) in enumerate(rows):
+        if block_starts and i > 0:
+            lines.append(r"\midrule")
+        lines.append(" & ".join(labels + cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    if caption is None and "count" in table.attrs:
+        caption = _legend(table)
+    if caption:
+        lines.append(rf"\caption{{{_latex(caption)}}}")
+    if label:
+        lines.append(rf"\label{{{label}}}")
+    lines.append(r"\end{table}")
     return "\n".join(lines)
 
 
