@@ -1,67 +1,101 @@
-"""Rollouts to the tolerance of a model-free baseline: finite-difference Gauss-Newton.
+"""Rollouts to the tolerance: the learner against model-free baselines, measured here.
 
-What is measured: on the bundled kinematic iiwa, situations S and R, damped Gauss-Newton on
-the *measured* tool position: each iteration measures the position at the current joints and at
-7 joints displaced by ``h`` degrees one at a time (8 rollouts: the Jacobian by forward
-differences), then steps ``dq = J'(J J' + lambda I)^-1 (target - p)``, capped at ``--max-step``
-degrees per joint. Every measurement is one rollout (a move and a reading), counted until the
-measured distance is below the tolerance. It needs no exploration noise model, no regression and
-no KL bound, and it is deterministic: one run per situation. Compare with ``convergence.py``.
+What is measured, on the bundled kinematic iiwa, situations S and R (``ilqg_rs.baselines``):
 
-Usage: ``python benchmarks/baselines.py [--h 0.01] [--damping 1e-3] [--max-step 30]``
+* ``ilqg_rs`` with the task model (``Learner`` defaults), one run per seed, every rollout
+  counted (batches and noise-free evaluations);
+* finite-difference Gauss-Newton on the measured tool position (8 rollouts per iteration) and
+  Broyden Gauss-Newton (one rollout per iteration after a first finite-difference Jacobian),
+  both capped at ``--max-step`` degrees per joint; deterministic, one run each;
+* CMA-ES (the ``cma`` package, ``pip install "ilqg_rs[cma]"``) on the measured distance as a
+  function of the joints, from the start pose with ``--sigma0`` degrees, one run per seed, at
+  its default population and at population 40.
+
+Prints a Markdown table (median and worst rollouts to 0.1 and 0.01 mm, and how many runs got
+there within the budget) and draws the distance against rollouts (median over seeds, the band
+from best to worst) to ``--figure``.
+
+Usage: ``python benchmarks/baselines.py [--seeds 20] [--figure baselines.png] [--no-cma]``
 """
 
 from __future__ import annotations
 
 import argparse
 
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
 import numpy as np
 
+import ilqg_rs
+from ilqg_rs import baselines
 from ilqg_rs.envs import IiwaPositioning
+from ilqg_rs.plot import distance_vs_rollouts
+
+TOLERANCES = (0.1, 0.01)
 
 
-def gauss_newton(env, tolerances, h, damping, max_step, max_rollouts=2000):
-    """Rollouts used to first reach each tolerance (mm), or None."""
-    q = env.reset().copy()
-    target = env.target_points[0]
-    rollouts = 0
-    reached: dict[float, int | None] = dict.fromkeys(tolerances)
+def learner_runs(situation: str, seeds: int) -> list[baselines.Curve]:
+    curves = []
+    for seed in range(seeds):
+        env = IiwaPositioning.situation(situation)
+        learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed)
+        history = ilqg_rs.learn(env, learner, tolerance=min(TOLERANCES), progress=False)
+        curves.append(baselines.curve_of_history(history, "ilqg_rs, task model"))
+    return curves
 
-    def measure(joints):
-        nonlocal rollouts
-        rollouts += 1
-        return env.tool_points(env.step(joints))[0]
 
-    p = measure(q)
-    while rollouts < max_rollouts:
-        distance = float(np.linalg.norm(p - target))
-        for tol in tolerances:
-            if reached[tol] is None and distance < tol:
-                reached[tol] = rollouts
-        if all(v is not None for v in reached.values()):
-            break
-        jacobian = np.column_stack([(measure(q + h * e) - p) / h for e in np.eye(len(q))])
-        residual = target - p
-        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * np.eye(3), residual)
-        step *= min(1.0, max_step / np.max(np.abs(step)))
-        q = np.clip(q + step, env.joint_limits[:, 0] + 1.0, env.joint_limits[:, 1] - 1.0)
-        p = measure(q)
-    return reached
+def cell(curves: list[baselines.Curve], tolerance: float) -> str:
+    reached = [c.rollouts_to(tolerance) for c in curves]
+    counts = [r for r in reached if r is not None]
+    if not counts:
+        return f"0/{len(curves)}"
+    if len(curves) == 1:
+        return str(counts[0])
+    return f"{np.median(counts):g} ({max(counts)}), {len(counts)}/{len(curves)}"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20, help="runs of the learner and of CMA-ES per situation")
     parser.add_argument("--h", type=float, default=0.01, help="finite-difference step, degrees")
     parser.add_argument("--damping", type=float, default=1e-3, help="Levenberg-Marquardt damping, mm^2")
-    parser.add_argument("--max-step", type=float, default=30.0, help="degrees per joint per iteration")
+    parser.add_argument("--max-step", type=float, default=30.0, help="degrees per joint per Gauss-Newton step")
+    parser.add_argument("--sigma0", type=float, default=10.0, help="CMA-ES initial step size, degrees")
+    parser.add_argument("--max-rollouts", type=int, default=5000, help="budget of each baseline run")
+    parser.add_argument("--figure", default="baselines.png", help="PNG of distance against rollouts")
+    parser.add_argument("--no-cma", action="store_true", help="leave CMA-ES out")
     args = parser.parse_args()
-    tolerances = (0.1, 0.01)
-    print("| situation | method | rollouts to 0.1 mm | rollouts to 0.01 mm |")
-    print("|---|---|---:|---:|")
-    for situation in ("S", "R"):
-        reached = gauss_newton(IiwaPositioning.situation(situation), tolerances, args.h, args.damping, args.max_step)
-        cells = " | ".join("-" if reached[t] is None else str(reached[t]) for t in tolerances)
-        print(f"| {situation} | finite-difference Gauss-Newton (h = {args.h:g} deg) | {cells} |")
+    gauss_newton = dict(h=args.h, damping=args.damping, max_step=args.max_step, max_rollouts=args.max_rollouts)
+    print("| situation | method | runs | rollouts to 0.1 mm | rollouts to 0.01 mm |")
+    print("|---|---|---:|---:|---:|")
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+    for ax, situation in zip(axes, ("S", "R"), strict=True):
+        env = IiwaPositioning.situation(situation)
+        methods = {
+            "ilqg_rs, task model": learner_runs(situation, args.seeds),
+            "finite-difference Gauss-Newton": [baselines.finite_difference_gauss_newton(env, **gauss_newton)],
+            "Broyden Gauss-Newton": [baselines.broyden_gauss_newton(env, **gauss_newton)],
+        }
+        if not args.no_cma:
+            for popsize in (None, 40):
+                runs = [
+                    baselines.cma_es(
+                        env, seed=seed, sigma0=args.sigma0, popsize=popsize, max_rollouts=args.max_rollouts
+                    )
+                    for seed in range(args.seeds)
+                ]
+                methods[runs[0].label] = runs
+        for name, curves in methods.items():
+            cells = " | ".join(cell(curves, tol) for tol in TOLERANCES)
+            print(f"| {situation} | {name} | {len(curves)} | {cells} |", flush=True)
+        distance_vs_rollouts(methods, ax=ax, tolerance=0.1)
+        ax.set_xscale("symlog", linthresh=100)
+        ax.set_title(f"situation {situation}, kinematic")
+    fig.savefig(args.figure, dpi=120)
+    print(f"figure written to {args.figure}")
 
 
 if __name__ == "__main__":

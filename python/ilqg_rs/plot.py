@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -47,12 +48,97 @@ def learning_curves(histories: Iterable[Any], labels: Iterable[str] | None = Non
     return ax
 
 
+def distance_vs_rollouts(
+    runs: Any,
+    ax=None,
+    band: tuple[float, float] | None = (0.0, 1.0),
+    tolerance: float | None = 0.1,
+    max_rollouts: int | None = None,
+):
+    """Distance (mm, log scale) against rollouts used: per method, the median over its runs
+    (seeds) and a band between two quantiles of them.
+
+    Every rollout counts, as in the README's tables: a learner's batches, its noise-free
+    evaluations and confirmations, a baseline's every move. Each run is a step function (its
+    distance changes only when it measures a better solution); a run that has stopped keeps its
+    last distance.
+
+    Args:
+        runs: a mapping of method name -> list of runs, or a list of runs grouped by their
+            labels; a run is an ``ilqg_rs.History`` or an :class:`ilqg_rs.baselines.Curve`.
+        ax: the Axes (a new figure when None).
+        band: the quantiles of the band over runs, ``(0, 1)`` the whole range, None: no band.
+        tolerance: drawn as a dashed line (None: no line).
+        max_rollouts: the right end of the axis (None: the longest run).
+
+    Returns:
+        the Axes.
+
+    Raises:
+        ValueError: no runs, a method without runs, or a band that is not two quantiles
+            ``0 <= low < high <= 1``.
+    """
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ilqg_rs.baselines import Curve, curve_of_history
+
+    def as_curve(run: Any, label: str) -> Curve:
+        return run if isinstance(run, Curve) else curve_of_history(run, label)
+
+    if isinstance(runs, dict):
+        groups = {str(label): [as_curve(run, str(label)) for run in items] for label, items in runs.items()}
+    else:
+        groups = {}
+        for run in runs:
+            curve = as_curve(run, "ilqg_rs")
+            groups.setdefault(curve.label, []).append(curve)
+    if not groups or any(not curves for curves in groups.values()):
+        raise ValueError("runs: expected at least one run per method")
+    if band is not None and not (len(band) == 2 and 0.0 <= band[0] < band[1] <= 1.0):
+        raise ValueError(f"band: expected two quantiles 0 <= low < high <= 1, got {band!r}")
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4.2))
+    end = max_rollouts or max(int(curve.rollouts[-1]) for curves in groups.values() for curve in curves)
+    grid = np.arange(end + 1)
+    for index, (label, curves) in enumerate(groups.items()):
+        colour = f"C{index % 10}"
+        values = np.array([curve.at(grid) for curve in curves])
+        name = f"{label} ({len(curves)} runs)" if len(curves) > 1 else label
+        ax.step(grid, np.median(values, axis=0), where="post", color=colour, label=name)
+        if band is not None and len(curves) > 1:
+            low, high = np.quantile(values, band, axis=0)
+            ax.fill_between(grid, low, high, step="post", color=colour, alpha=0.2, linewidth=0)
+    if tolerance is not None:
+        ax.axhline(tolerance, color="grey", linestyle="--", linewidth=1)
+    ax.set_yscale("log")
+    ax.set_xlim(0, end)
+    ax.set_xlabel("rollouts")
+    ax.set_ylabel("distance to target (mm)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
+
+
 # ---------------------------------------------------------------- parameter studies
 # (``ilqg_rs.study``: one row per run, with a ``curve`` column of distances per iteration)
 
 
 def _value_label(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+_SYMBOLS = {"epsilon": "ε", "alpha": "α", "cov_ini": "cov_ini", "v": "v"}
+
+
+def _compact(value: Any) -> str:
+    """A short tick label: ``1e-05`` as ``1e-5``, ``10000`` as ``1e4``."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value != 0:
+        exponent = math.log10(abs(value))
+        if (abs(value) >= 1e3 or abs(value) < 1e-2) and abs(exponent - round(exponent)) < 1e-9:
+            return f"{'-' if value < 0 else ''}1e{round(exponent)}"
+        return f"{value:g}"
+    return str(value)
 
 
 def success_heatmap(
@@ -87,14 +173,20 @@ def success_heatmap(
     by = (blocks, *rows, columns)
     summary = summarize(frame, by=by, situation=situation)
     block_values = list(summary.index.get_level_values(blocks).unique())
+    n_rows = len(summary.xs(block_values[0], level=blocks).index.droplevel(columns).unique())
     if axes is None:
         _, axes = plt.subplots(
-            1, len(block_values), figsize=(3.4 * len(block_values) + 1.2, 3.8), squeeze=False, constrained_layout=True
+            1,
+            len(block_values),
+            figsize=(2.6 * len(block_values) + 2.4, 1.2 + 0.32 * n_rows),
+            squeeze=False,
+            sharey=True,
+            constrained_layout=True,
         )
         axes = list(axes[0])
     axes = list(axes)
     image = None
-    for ax, block in zip(axes, block_values, strict=False):
+    for k, (ax, block) in enumerate(zip(axes, block_values, strict=False)):
         part = summary.xs(block, level=blocks)
         rate = part["success_rate"].unstack(columns)
         ok = part["n_converged"].unstack(columns)
@@ -102,17 +194,37 @@ def success_heatmap(
         order = sorted(rate.columns, reverse=True)
         rate, ok, runs = rate[order], ok[order], runs[order]
         image = ax.imshow(rate.to_numpy(dtype=float), vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
-        ax.set_xticks(range(len(order)), [_value_label(c) for c in order])
-        ax.set_yticks(range(len(rate.index)), [", ".join(_value_label(v) for v in idx) for idx in rate.index])
-        ax.set_xlabel(columns)
-        ax.set_ylabel(", ".join(rows))
-        ax.set_title(f"{blocks} = {_value_label(block)}")
+        ax.set_xticks(range(len(order)), [_compact(c) for c in order])
+        ax.set_xlabel(_SYMBOLS.get(columns, columns))
+        ax.set_title(f"{_SYMBOLS.get(blocks, blocks)} = {_compact(block)}", fontsize=10)
+        # The outer row parameter's groups, separated by a line.
+        outer = [idx[0] if isinstance(idx, tuple) else idx for idx in rate.index]
+        for i in range(1, len(outer)):
+            if outer[i] != outer[i - 1]:
+                ax.axhline(i - 0.5, color="white", linewidth=2)
+        if k == 0:
+            labels = [
+                "  ".join(f"{_SYMBOLS.get(name, name)}={_compact(v)}" for name, v in zip(rows, idx, strict=True))
+                for idx in (i if isinstance(i, tuple) else (i,) for i in rate.index)
+            ]
+            ax.set_yticks(range(len(rate.index)), labels, fontsize=8)
+        else:
+            ax.tick_params(axis="y", left=False)
         if annotate:
             for i in range(rate.shape[0]):
                 for j in range(rate.shape[1]):
-                    if np.isfinite(rate.iat[i, j]):
+                    value = rate.iat[i, j]
+                    if np.isfinite(value):
+                        # Dark text on the pale middle of the colour map, white on its dark ends.
+                        colour = "black" if 0.3 <= value <= 0.7 else "white"
                         ax.text(
-                            j, i, f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}", ha="center", va="center", fontsize=8
+                            j,
+                            i,
+                            f"{int(ok.iat[i, j])}/{int(runs.iat[i, j])}",
+                            ha="center",
+                            va="center",
+                            fontsize=7,
+                            color=colour,
                         )
     if image is not None:
         axes[0].figure.colorbar(image, ax=axes, label="success rate", shrink=0.8)
