@@ -77,4 +77,15 @@ __all__ = [
     "state_marginals",
 ]
 
-__version__ = "0.1.0"
+
+def _version() -> str:
+    """The installed distribution's version (Cargo.toml's, through maturin): one place."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("ilqg_rs")
+    except metadata.PackageNotFoundError:  # imported from a source tree that is not installed
+        return "0+unknown"
+
+
+__version__ = _version()

@@ -5,6 +5,11 @@
 the bundled iiwa, prints one line per iteration, a summary, and writes the learning curve
 (distance on a log scale) to a PNG.
 
+``python -m ilqg_rs study GRID.json [--seeds N] [--situations S R] [--output FILE.jsonl]
+[--workers N] [--compare-paper]`` runs a parameter study (``ilqg_rs.study.run``) on the bundled
+iiwa and prints the converged settings per situation, the paper's Table I layout when the grid
+has its four parameters. ``--version`` prints the version.
+
 ``python -m ilqg_rs arm --host H --target X Y Z [--dry-run] [...]`` learns it on a real KUKA
 LBR iiwa behind the KUKA Sunrise Toolbox server: it connects, reads the joints (the start
 state), prints the safety envelope and the first commands, asks for confirmation, then learns,
@@ -206,8 +211,75 @@ def _arm(args: argparse.Namespace) -> int:
     return 0 if history.converged else 1
 
 
+def _read_study(path: str) -> dict[str, Any]:
+    """A study file: ``{"grid": {...}, "seeds": ..., "situations": [...], "fixed": {...}}``, or
+    the grid alone (parameter name -> list of values)."""
+    import json
+
+    try:
+        with open(path, encoding="utf-8") as handle:
+            document = json.load(handle)
+    except OSError as exc:
+        raise ValueError(f"GRID: cannot read {path!r}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"GRID: {path!r} is not JSON: {exc}") from exc
+    if not isinstance(document, dict) or not document:
+        raise ValueError(f"GRID: expected a JSON object in {path!r}, name -> list of values, or {{'grid': ...}}")
+    if "grid" not in document:
+        document = {"grid": document}
+    unknown = sorted(set(document) - {"grid", "seeds", "situations", "fixed"})
+    if unknown:
+        raise ValueError(f"GRID: unknown keys {unknown} in {path!r}; expected grid, seeds, situations, fixed")
+    if not isinstance(document["grid"], dict):
+        raise ValueError(f"GRID: 'grid' in {path!r} must be an object, name -> list of values")
+    return document
+
+
+def _study(args: argparse.Namespace) -> int:
+    from ilqg_rs import study
+    from ilqg_rs.tables import TABLE_AXES
+
+    try:
+        document = _read_study(args.grid)
+    except ValueError as error:
+        print(error, file=sys.stderr)
+        return 2
+    grid = document["grid"]
+    seeds = args.seeds if args.seeds is not None else document.get("seeds", 3)
+    situations = args.situations or document.get("situations")
+    try:
+        frame = study.run(
+            grid,
+            seeds=seeds,
+            situations=situations,
+            path=args.output,
+            fixed=document.get("fixed"),
+            max_workers=args.workers,
+            progress=not args.quiet,
+        )
+    except (TypeError, ValueError) as error:
+        print(f"study: {error}", file=sys.stderr)
+        return 2
+    errors = int(frame["error"].notna().sum())
+    print(f"{len(frame)} runs, {int(frame['converged'].sum())} converged, {errors} errors; rows in {args.output}")
+    for situation in dict.fromkeys(frame["situation"]):
+        if all(name in frame for name in TABLE_AXES):
+            table = study.table_i(frame, situation, compare="paper" if args.compare_paper else None)
+            print()
+            print(study.to_markdown(table, title=f"Situation {situation}"))
+        else:
+            by = [name for name in grid if name in frame] or ["seed"]
+            summary = study.summarize(frame, by=by, situation=situation)
+            print(f"\nsituation {situation}: {int(summary['converged'].sum())}/{len(summary)} settings converge")
+            print(summary[["runs", "n_converged", "iterations", "final_distance", "rollouts"]].to_string())
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ilqg_rs", description=__doc__.splitlines()[0])
+    from ilqg_rs import __version__  # the package is imported already: this module is part of it
+
+    parser.add_argument("--version", action="version", version=f"ilqg_rs {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
     demo = commands.add_parser("demo", help="learn Cartesian positioning on the bundled MuJoCo iiwa")
     demo.add_argument("--situation", choices=["S", "R"], default="S", help="the paper's set-up (default S)")
@@ -235,7 +307,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     arm.add_argument("--log", default="ilqg_rs_arm_run.jsonl", help="run log (resumed when it exists)")
     arm.add_argument("--dry-run", action="store_true", help="print the envelope and the first commands, move nothing")
     arm.add_argument("--yes", action="store_true", help="do not ask for confirmation")
+    studying = commands.add_parser("study", help="run a parameter study on the bundled MuJoCo iiwa")
+    studying.add_argument("grid", metavar="GRID.json", help="the grid (name -> list of values) or {grid, seeds, ...}")
+    studying.add_argument("--seeds", type=int, default=None, help="seeds per setting (default the file's, or 3)")
+    studying.add_argument(
+        "--situations", nargs="+", choices=["S", "R"], default=None, help="default the file's, or S R"
+    )
+    studying.add_argument("--output", default="study.jsonl", help="JSON-lines rows (resumed when it exists)")
+    studying.add_argument("--workers", type=int, default=None, help="processes (default all cores)")
+    studying.add_argument("--compare-paper", action="store_true", help="each Table I cell beside the paper's")
+    studying.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    if args.command == "study":
+        return _study(args)
     if args.command == "demo":
         return _demo(args)
     if args.command == "arm":

@@ -229,7 +229,9 @@ class IiwaPositioning:
             (default ``joint1`` ... ``joint7``).
         site: the flange site (default ``"flange"``), z axis out of the flange.
         settle_time: seconds simulated after the end of the command ramp (physics mode).
-        max_joint_speed: (n,) degrees per second of the command ramp (default KUKA's).
+        max_joint_speed: (n,) degrees per second of the command ramp of physics mode (default
+            KUKA's; required for an arm of other than 7 joints in physics mode only; a
+            kinematic arm of other than 7 joints without it has infinite speeds).
         n_threads: simulation threads for batched physics rollouts (default: all cores).
         noise: an :class:`ilqg_rs.envs.MeasurementNoise` (tool-point noise, encoder noise,
             repeatability of each move, start scatter), or None for exact measurements. The
@@ -315,13 +317,19 @@ class IiwaPositioning:
         if not (isinstance(settle_time, numbers.Real) and np.isfinite(settle_time) and settle_time > 0):
             raise ValueError(f"settle_time: expected a positive number of seconds, got {settle_time}")
         self.settle_time: float = float(settle_time)
-        if max_joint_speed is None:
-            if n != 7:
-                raise ValueError(f"max_joint_speed: required for an arm of {n} joints (the default is the iiwa's 7)")
-            max_joint_speed = IIWA_MAX_JOINT_SPEED
-        self.max_joint_speed: np.ndarray = _finite_array("max_joint_speed", max_joint_speed, (n,))
-        if np.any(self.max_joint_speed <= 0):
-            raise ValueError("max_joint_speed: must be positive (degrees per second)")
+        if max_joint_speed is None and n != 7 and mode == "kinematic":
+            # Only the physics mode ramps commands; a kinematic move takes no time.
+            self.max_joint_speed: np.ndarray = np.full(n, np.inf)
+        else:
+            if max_joint_speed is None:
+                if n != 7:
+                    raise ValueError(
+                        f"max_joint_speed: physics mode needs it for an arm of {n} joints (the default is the iiwa's 7)"
+                    )
+                max_joint_speed = IIWA_MAX_JOINT_SPEED
+            self.max_joint_speed = _finite_array("max_joint_speed", max_joint_speed, (n,))
+            if np.any(self.max_joint_speed <= 0):
+                raise ValueError("max_joint_speed: must be positive (degrees per second)")
         if n_threads is not None and (not isinstance(n_threads, numbers.Integral) or n_threads < 1):
             raise ValueError(f"n_threads: expected a positive integer, got {n_threads!r}")
         self.n_threads: int = int(n_threads) if n_threads is not None else (os.cpu_count() or 1)
