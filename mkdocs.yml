@@ -1,0 +1,52 @@
+# The documentation site: `pip install ".[docs]" && mkdocs build --strict` (CI builds it);
+# `mkdocs serve` to read it locally. The pages are the README's sections, the API reference
+# from the docstrings (and the binding's _core.pyi), the notebooks and the changelog.
+site_name: ilqg_rs
+site_description: Learn high-precision robot positioning without a geometric model
+docs_dir: docs
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [python]
+          options:
+            docstring_style: google
+            # The docstrings name types in their prose (shapes, units), not in the Google fields.
+            docstring_options:
+              warn_missing_types: false
+              warn_unknown_params: false
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+  - mkdocs-jupyter:
+      execute: false
+      include: ["notebooks/*.ipynb"]
+nav:
+  - Home: index.md
+  - API reference:
+      - ilqg_rs: api/ilqg_rs.md
+      - Environments: api/envs.md
+      - Studies and tables: api/study.md
+      - Plots and baselines: api/plot.md
+      - The real arm: api/arm.md
+      - pytest fixtures: api/pytest_plugin.md
+  - Notebooks:
+      - Quick start: notebooks/quickstart.ipynb
+      - The paper's Table I: notebooks/parameter_study.ipynb
+  - Changelog: changelog.md
