@@ -76,8 +76,8 @@ def main() -> None:
         env = IiwaPositioning.situation(situation)
         methods = {
             "ilqg_rs, task model": learner_runs(situation, args.seeds),
-            "finite-difference Gauss-Newton": [baselines.finite_difference_gauss_newton(env, **gauss_newton)],
-            "Broyden Gauss-Newton": [baselines.broyden_gauss_newton(env, **gauss_newton)],
+            "finite-difference Gauss-Newton": [baselines.gauss_newton(env, **gauss_newton)],
+            "Broyden Gauss-Newton": [baselines.gauss_newton(env, jacobian="broyden", **gauss_newton)],
         }
         if not args.no_cma:
             for popsize in (None, 40):

@@ -46,9 +46,9 @@ def test_a_curve_is_a_step_function_of_the_rollouts():
 
 
 def test_gauss_newton_is_exact_on_a_linear_arm_and_counts_every_move():
-    for method in (baselines.finite_difference_gauss_newton, baselines.broyden_gauss_newton):
+    for jacobian in ("finite-difference", "broyden"):
         arm = LinearArm()
-        curve = method(arm, tolerance=1e-6, damping=1e-12, h=1.0, max_step=1e6)
+        curve = baselines.gauss_newton(arm, jacobian=jacobian, tolerance=1e-6, damping=1e-12, h=1.0, max_step=1e6)
         # One rollout at the start pose, 4 for the Jacobian, one for the step: on the target.
         assert curve.rollouts.tolist() == [0, 1, 6] and curve.rollouts[-1] == arm.moves
         assert curve.distances[0] == pytest.approx(arm.distance(arm.x0))
@@ -57,10 +57,10 @@ def test_gauss_newton_is_exact_on_a_linear_arm_and_counts_every_move():
 
 def test_gauss_newton_on_the_iiwa_reaches_the_tolerance():
     env = IiwaPositioning.situation("R")
-    fd = baselines.finite_difference_gauss_newton(env, tolerance=0.01)
+    fd = baselines.gauss_newton(env, tolerance=0.01)
     assert fd.distances[-1] < 0.01 and fd.rollouts_to(0.01) == fd.rollouts[-1]
     assert set(np.diff(fd.rollouts[1:])) == {8}  # 7 displaced joints and the step
-    broyden = baselines.broyden_gauss_newton(env, tolerance=0.01)
+    broyden = baselines.gauss_newton(env, jacobian="broyden", tolerance=0.01)
     assert broyden.distances[-1] < 0.01
     steps = np.diff(broyden.rollouts[1:])
     assert steps[0] == 8 and set(steps[1:]) <= {1, 8}  # the step alone, or a fresh Jacobian after a failed one
@@ -82,9 +82,11 @@ def test_cma_es_is_seeded_and_never_worse_than_its_best():
 
 def test_baselines_refuse_bad_settings():
     with pytest.raises(ValueError, match="max_rollouts: expected a positive integer"):
-        baselines.finite_difference_gauss_newton(LinearArm(), max_rollouts=0)
+        baselines.gauss_newton(LinearArm(), max_rollouts=0)
     with pytest.raises(ValueError, match="h: expected a finite number > 0"):
-        baselines.broyden_gauss_newton(LinearArm(), h=-1.0)
+        baselines.gauss_newton(LinearArm(), jacobian="broyden", h=-1.0)
+    with pytest.raises(ValueError, match="jacobian: expected one of"):
+        baselines.gauss_newton(LinearArm(), jacobian="secant")
 
 
 def test_distance_vs_rollouts_draws_the_median_and_a_band(tmp_path):
@@ -100,7 +102,7 @@ def test_distance_vs_rollouts_draws_the_median_and_a_band(tmp_path):
     curves = [baselines.curve_of_history(h, "task model") for h in histories]
     for history, curve in zip(histories, curves, strict=True):
         assert curve.rollouts[-1] == history.rollouts and curve.distances[-1] == history.final_distance
-    fd = baselines.finite_difference_gauss_newton(IiwaPositioning.situation("R"))
+    fd = baselines.gauss_newton(IiwaPositioning.situation("R"))
     ax = plot.distance_vs_rollouts({"task model": histories, "Gauss-Newton": [fd]}, band=(0.0, 1.0))
     median_line, fd_line = ax.get_lines()[:2]
     grid = np.arange(int(max(c.rollouts[-1] for c in [*curves, fd])) + 1)

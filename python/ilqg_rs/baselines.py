@@ -4,12 +4,11 @@ Each baseline moves the arm to joint positions and measures there (one rollout: 
 reading) and returns a :class:`Curve`, the distance of its current solution against the
 rollouts used, which :func:`ilqg_rs.plot.distance_vs_rollouts` draws beside the learner's:
 
-* :func:`finite_difference_gauss_newton`: damped Gauss-Newton on the measured tool points with
-  a forward-difference Jacobian (``n + 1`` rollouts per iteration: the current joints and each
-  joint displaced by ``h``);
-* :func:`broyden_gauss_newton`: the same step with the Jacobian measured by forward
-  differences and then corrected by Broyden's rank-one update after every step (one rollout
-  per iteration); a step that does not get closer is undone and the Jacobian measured anew;
+* :func:`gauss_newton`: damped Gauss-Newton on the measured tool points, with a
+  forward-difference Jacobian (``n + 1`` rollouts per iteration: the current joints and each
+  joint displaced by ``h``) or with Broyden's rank-one update of it after every step (one
+  rollout per iteration; a step that does not get closer is undone and the Jacobian measured
+  anew);
 * :func:`cma_es`: CMA-ES (Hansen's ``cma`` package, ``pip install "ilqg_rs[cma]"``) on the
   measured distance as a function of the joint positions, one rollout per candidate.
 
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Curve", "broyden_gauss_newton", "cma_es", "curve_of_history", "finite_difference_gauss_newton"]
+__all__ = ["Curve", "cma_es", "curve_of_history", "gauss_newton"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,10 +106,47 @@ def _check_positive(name: str, value: float) -> float:
     return float(value)
 
 
-def _gauss_newton(env, tolerance, h, damping, max_step, max_rollouts, broyden: bool, label: str) -> Curve:
-    """Damped Gauss-Newton steps ``dq = J'(J J' + damping I)^-1 r`` on the tool points'
-    residual, capped at ``max_step`` per joint; the Jacobian by forward differences every
-    iteration, or (``broyden``) once and then by Broyden's update."""
+_JACOBIANS = ("finite-difference", "broyden")
+
+
+def gauss_newton(
+    env: Any,
+    *,
+    jacobian: str = "finite-difference",
+    tolerance: float = 0.01,
+    h: float = 0.01,
+    damping: float = 1e-3,
+    max_step: float = 30.0,
+    max_rollouts: int = 2000,
+) -> Curve:
+    """Damped Gauss-Newton on the measured tool points: steps ``dq = J'(J J' + damping I)^-1 r``
+    on the residual ``r`` to the targets, capped at ``max_step`` per joint.
+
+    With ``jacobian="finite-difference"`` the Jacobian is measured by forward differences at
+    every iterate (``n + 1`` rollouts per iteration). With ``"broyden"`` it is measured so once
+    and then corrected after every step by Broyden's rank-one update
+    ``J += (dp - J dq) dq' / |dq|²`` (one rollout per iteration); a step that does not reduce
+    the distance is undone (its rollout still counts) and the Jacobian is measured anew.
+
+    Args:
+        env: an environment with ``tool_points`` and ``target_points`` (the bundled iiwa).
+        jacobian: ``"finite-difference"`` or ``"broyden"``.
+        tolerance: stop once the latest iterate is closer (mm).
+        h: the finite-difference step (the joints' units: degrees).
+        damping: Levenberg-Marquardt damping (mm²).
+        max_step: the largest change of a joint per iteration (degrees).
+        max_rollouts: the budget.
+
+    Returns:
+        the :class:`Curve` of the latest iterate's distance, labelled by the method.
+
+    Raises:
+        ValueError: an unknown ``jacobian``, a setting that is not a positive number.
+    """
+    if jacobian not in _JACOBIANS:
+        raise ValueError(f"jacobian: expected one of {_JACOBIANS}, got {jacobian!r}")
+    broyden = jacobian == "broyden"
+    label = "Broyden Gauss-Newton" if broyden else "finite-difference Gauss-Newton"
     for name, value in (("tolerance", tolerance), ("h", h), ("damping", damping), ("max_step", max_step)):
         _check_positive(name, value)
     run = _Counter(env, max_rollouts)
@@ -124,14 +160,14 @@ def _gauss_newton(env, tolerance, h, damping, max_step, max_rollouts, broyden: b
     q = np.asarray(env.reset(), dtype=np.float64).copy()
     p, distance = points(q)
     run.record(distance)
-    jacobian = None
+    model = None
     while not run.exhausted and run.distances[-1] >= tolerance:
-        if jacobian is None or not broyden:
+        if model is None or not broyden:
             if run.count + len(q) > run.max_rollouts:
                 break
-            jacobian = np.column_stack([(points(q + h * e)[0] - p) / h for e in np.eye(len(q))])
+            model = np.column_stack([(points(q + h * e)[0] - p) / h for e in np.eye(len(q))])
         residual = target - p
-        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * np.eye(len(p)), residual)
+        step = model.T @ np.linalg.solve(model @ model.T + damping * np.eye(len(p)), residual)
         largest = np.max(np.abs(step))
         if largest > max_step:
             step *= max_step / largest
@@ -140,55 +176,14 @@ def _gauss_newton(env, tolerance, h, damping, max_step, max_rollouts, broyden: b
         if broyden:
             if distance >= run.distances[-1]:
                 # The secant model misled the step: keep the iterate, measure the Jacobian anew.
-                jacobian = None
+                model = None
                 run.record(run.distances[-1])
                 continue
             moved = q_new - q
-            jacobian = jacobian + np.outer(p_new - p - jacobian @ moved, moved) / max(moved @ moved, 1e-300)
+            model = model + np.outer(p_new - p - model @ moved, moved) / max(moved @ moved, 1e-300)
         q, p = q_new, p_new
         run.record(distance)
     return run.curve(label)
-
-
-def finite_difference_gauss_newton(
-    env: Any,
-    *,
-    tolerance: float = 0.01,
-    h: float = 0.01,
-    damping: float = 1e-3,
-    max_step: float = 30.0,
-    max_rollouts: int = 2000,
-) -> Curve:
-    """Damped Gauss-Newton with a forward-difference Jacobian of the measured tool points.
-
-    Args:
-        env: an environment with ``tool_points`` and ``target_points`` (the bundled iiwa).
-        tolerance: stop once the latest iterate is closer (mm).
-        h: the finite-difference step (the joints' units: degrees).
-        damping: Levenberg-Marquardt damping (mm²).
-        max_step: the largest change of a joint per iteration (degrees).
-        max_rollouts: the budget.
-
-    Returns:
-        the :class:`Curve` of the latest iterate's distance.
-    """
-    return _gauss_newton(env, tolerance, h, damping, max_step, max_rollouts, False, "finite-difference Gauss-Newton")
-
-
-def broyden_gauss_newton(
-    env: Any,
-    *,
-    tolerance: float = 0.01,
-    h: float = 0.01,
-    damping: float = 1e-3,
-    max_step: float = 30.0,
-    max_rollouts: int = 2000,
-) -> Curve:
-    """Damped Gauss-Newton whose Jacobian is measured by forward differences and then
-    corrected after every step by Broyden's rank-one update ``J += (dp - J dq) dq' / |dq|²``;
-    a step that does not reduce the distance is undone (its rollout still counts) and the
-    Jacobian is measured anew. Arguments as :func:`finite_difference_gauss_newton`."""
-    return _gauss_newton(env, tolerance, h, damping, max_step, max_rollouts, True, "Broyden Gauss-Newton")
 
 
 def cma_es(
