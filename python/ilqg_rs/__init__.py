@@ -12,6 +12,7 @@ from __future__ import annotations
 from ilqg_rs._core import (
     DEFAULT_ALPHA,
     DEFAULT_V,
+    EPSILON_MIN,
     ETA_MAX,
     ETA_MIN,
     EnvelopeViolation,
@@ -39,13 +40,14 @@ from ilqg_rs.environment import (
     RolloutBatch,
 )
 from ilqg_rs.history import History
-from ilqg_rs.learner import Learner
+from ilqg_rs.learner import Learner, LearnerResult
 from ilqg_rs.loop import learn
 from ilqg_rs.trajectories import Trajectories, run_rollouts
 
 __all__ = [
     "DEFAULT_ALPHA",
     "DEFAULT_V",
+    "EPSILON_MIN",
     "ETA_MAX",
     "ETA_MIN",
     "BatchedRollouts",
@@ -56,6 +58,7 @@ __all__ = [
     "HasJointLimits",
     "History",
     "Learner",
+    "LearnerResult",
     "LinearGaussian",
     "LocalModel",
     "NotPositiveDefinite",
@@ -76,4 +79,15 @@ __all__ = [
     "state_marginals",
 ]
 
-__version__ = "0.1.0"
+
+def _version() -> str:
+    """The installed distribution's version (Cargo.toml's, through maturin): one place."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("ilqg_rs")
+    except metadata.PackageNotFoundError:  # imported from a source tree that is not installed
+        return "0+unknown"
+
+
+__version__ = _version()
