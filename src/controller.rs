@@ -7,7 +7,7 @@ use nalgebra::{Cholesky, DMatrix, DVector};
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::dense::{lower_inverse, mul_tr_into, symmetrize};
+use crate::dense::symmetrize;
 use crate::envelope::SafetyEnvelope;
 use crate::error::{shape_error, CoreError, Result};
 use crate::serialize;
@@ -110,34 +110,6 @@ impl LinearGaussian {
         Ok(Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None })
     }
 
-    /// Builds a controller whose precisions are the factored `Q_uu = L L'` of the backward pass:
-    /// `S = L^-T L^-1`, `A = L^-T` (upper triangular), no second factorisation; the precision
-    /// is `Q_uu` itself.
-    pub(crate) fn from_precision_factors(
-        gains: Vec<DMatrix<f64>>,
-        offsets: Vec<DVector<f64>>,
-        factors: Vec<(DMatrix<f64>, Cholesky<f64, nalgebra::Dyn>)>,
-    ) -> Self {
-        let horizon = factors.len();
-        let mut cov = Vec::with_capacity(horizon);
-        let mut sqrt_cov = Vec::with_capacity(horizon);
-        let mut precision = Vec::with_capacity(horizon);
-        let mut log_det_cov = Vec::with_capacity(horizon);
-        for (q_uu, chol) in factors {
-            let l = chol.l();
-            let m = l.nrows();
-            // L^-1 by triangular solves; the factor is invertible (positive diagonal).
-            let a = DMatrix::from_column_slice(m, m, &lower_inverse(m, l.as_slice())).transpose();
-            let mut s = DMatrix::zeros(m, m);
-            mul_tr_into(&a, &a, &mut s);
-            cov.push(symmetrize(s));
-            log_det_cov.push(-2.0 * l.diagonal().iter().map(|d| d.ln()).sum::<f64>());
-            precision.push(q_uu);
-            sqrt_cov.push(a);
-        }
-        Self { gains, offsets, cov, sqrt_cov, precision, log_det_cov, envelope: None }
-    }
-
     /// Reassembles a controller from all its stored parts (used to unpickle exactly).
     ///
     /// Checks shapes, finiteness and symmetry, and that the parts agree: `A A' = S` (relative
@@ -216,13 +188,6 @@ impl LinearGaussian {
 
     pub fn horizon(&self) -> usize {
         self.gains.len()
-    }
-    /// Every number the controller stores (for finiteness checks).
-    pub(crate) fn values(&self) -> impl Iterator<Item = f64> + '_ {
-        let mats = self.gains.iter().chain(&self.cov).chain(&self.sqrt_cov).chain(&self.precision);
-        mats.flat_map(|m| m.iter().copied())
-            .chain(self.offsets.iter().flat_map(|v| v.iter().copied()))
-            .chain(self.log_det_cov.iter().copied())
     }
     pub fn state_dim(&self) -> usize {
         self.gains[0].ncols()
@@ -314,26 +279,5 @@ mod tests {
         ));
         let nan = DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]);
         assert!(matches!(LinearGaussian::new(gains, offsets, vec![nan]), Err(CoreError::NonFinite { .. })));
-    }
-
-    #[test]
-    fn precision_factors_match_direct_construction() {
-        let q = DMatrix::from_row_slice(2, 2, &[4.0, 1.0, 1.0, 3.0]);
-        let from_q = LinearGaussian::from_precision_factors(
-            vec![DMatrix::zeros(2, 1)],
-            vec![DVector::zeros(2)],
-            vec![(q.clone(), Cholesky::new(q.clone()).unwrap())],
-        );
-        let direct = LinearGaussian::new(
-            vec![DMatrix::zeros(2, 1)],
-            vec![DVector::zeros(2)],
-            vec![q.clone().try_inverse().unwrap()],
-        )
-        .unwrap();
-        assert!((&from_q.cov[0] - &direct.cov[0]).amax() < 1e-14);
-        assert!((from_q.log_det_cov[0] - direct.log_det_cov[0]).abs() < 1e-14);
-        assert!((&from_q.precision[0] - &q).amax() < 1e-14);
-        let a = &from_q.sqrt_cov[0];
-        assert!((a * a.transpose() - &direct.cov[0]).amax() < 1e-14);
     }
 }

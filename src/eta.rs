@@ -9,9 +9,9 @@
 //!    `|KL - epsilon| <= 0.1 epsilon`.
 
 use crate::controller::LinearGaussian;
-use crate::error::{CoreError, Result};
-use crate::kl::kl_divergence;
-use crate::lqr::{backward_with, KlTerms};
+use crate::error::{shape_error, CoreError, Result};
+use crate::kl::kl_of;
+use crate::lqr::{KlTerms, OldTerms, Pass};
 use crate::model::LocalModel;
 
 pub const ETA_MIN: f64 = 1e-8;
@@ -31,46 +31,244 @@ pub struct Solution {
     pub kl: f64,
 }
 
+/// What a backward pass at one `eta` gave.
+#[derive(Debug, Clone)]
+enum Outcome {
+    /// `Q_uu` not positive definite (the error, with its step).
+    NotPd(CoreError),
+    /// Positive definite; the KL of its controller once computed.
+    Pd(Option<f64>),
+}
+
+/// The eta searches on one model from one old controller: [`EtaSearch::solve`] for any number
+/// of KL bounds (the line search asks for several).
+///
+/// Each search runs the same steps as a search on its own (the PD boundary, then bracketing
+/// from `(eta_pd, ETA_MAX)`), and so returns the same solution; what they share is remembered
+/// instead of recomputed: the PD boundary, and whether each `eta` already tried gave a PD
+/// `Q_uu` and which KL (the bracketing of several bounds starts alike). The backward passes
+/// run into two reused sets of arrays (the last success survives a failing pass), and a
+/// controller is assembled only for the `eta` returned.
+pub struct EtaSearch<'a> {
+    model: &'a LocalModel,
+    prev: &'a LinearGaussian,
+    kl_terms: &'a [KlTerms],
+    passes: [Pass; 2],
+    /// The eta whose pass each slot holds; `latest` is the slot of the last successful pass.
+    pass_eta: [Option<f64>; 2],
+    latest: usize,
+    tried: Vec<(f64, Outcome)>,
+    boundary: Option<Result<f64>>,
+}
+
+impl<'a> EtaSearch<'a> {
+    /// The searches on `model` from `prev`, whose terms `kl_terms` ([`KlTerms::of`]) are
+    /// computed once by the caller.
+    ///
+    /// # Errors
+    /// `Shape` when `prev` or `kl_terms` do not match the model.
+    pub fn new(model: &'a LocalModel, prev: &'a LinearGaussian, kl_terms: &'a [KlTerms]) -> Result<Self> {
+        model.check_controller("prev", prev)?;
+        let nm = model.state_dim() + model.action_dim();
+        let sizes_match =
+            kl_terms.len() == model.horizon() && kl_terms.iter().all(|k| k.zz.shape() == (nm, nm) && k.z.len() == nm);
+        if !sizes_match {
+            return Err(shape_error(
+                "kl_terms",
+                format!("T = {} steps of (n+m, n+m) = ({nm}, {nm}) and (n+m,)", model.horizon()),
+                format!("{} steps of other sizes", kl_terms.len()),
+            ));
+        }
+        Ok(Self {
+            model,
+            prev,
+            kl_terms,
+            passes: [Pass::for_model(model), Pass::for_model(model)],
+            pass_eta: [None, None],
+            latest: 0,
+            tried: Vec::new(),
+            boundary: None,
+        })
+    }
+
+    pub fn model(&self) -> &'a LocalModel {
+        self.model
+    }
+    pub fn prev(&self) -> &'a LinearGaussian {
+        self.prev
+    }
+    pub fn kl_terms(&self) -> &'a [KlTerms] {
+        self.kl_terms
+    }
+
+    fn outcome(&self, eta: f64) -> Option<&Outcome> {
+        self.tried.iter().find(|(e, _)| *e == eta).map(|(_, o)| o)
+    }
+
+    /// Runs the backward pass at `eta` into the slot that does not hold the last success.
+    fn run(&mut self, eta: f64) -> Result<()> {
+        let slot = 1 - self.latest;
+        self.pass_eta[slot] = None;
+        self.passes[slot].run(self.model, OldTerms::Terms(self.kl_terms), eta)?;
+        self.pass_eta[slot] = Some(eta);
+        self.latest = slot;
+        Ok(())
+    }
+
+    /// Whether `Q_uu` is PD at every step for `eta`: `Err` only for errors other than that.
+    fn is_pd(&mut self, eta: f64) -> Result<bool> {
+        if let Some(outcome) = self.outcome(eta) {
+            return Ok(matches!(outcome, Outcome::Pd(_)));
+        }
+        let outcome = match self.run(eta) {
+            Ok(()) => Outcome::Pd(None),
+            Err(err @ CoreError::NotPositiveDefinite { .. }) => Outcome::NotPd(err),
+            Err(e) => return Err(e),
+        };
+        let pd = matches!(outcome, Outcome::Pd(_));
+        self.tried.push((eta, outcome));
+        Ok(pd)
+    }
+
+    /// The error of a non-PD `eta` already tried.
+    fn failure(&self, eta: f64) -> CoreError {
+        match self.outcome(eta) {
+            Some(Outcome::NotPd(err)) => err.clone(),
+            _ => CoreError::NotPositiveDefinite { step: 0, eta },
+        }
+    }
+
+    /// The slot holding the pass at `eta`, running it if neither does.
+    fn pass_at(&mut self, eta: f64) -> Result<&Pass> {
+        let slot = match self.pass_eta.iter().position(|e| *e == Some(eta)) {
+            Some(slot) => slot,
+            None => {
+                self.run(eta)?;
+                self.latest
+            }
+        };
+        Ok(&self.passes[slot])
+    }
+
+    /// The KL of the (PD) solution at `eta`.
+    fn kl_at(&mut self, eta: f64) -> Result<f64> {
+        if let Some(Outcome::Pd(Some(kl))) = self.outcome(eta) {
+            return Ok(*kl);
+        }
+        let (model, prev) = (self.model, self.prev);
+        let kl = kl_of(self.pass_at(eta)?, prev, model)?;
+        match self.tried.iter_mut().find(|(e, _)| *e == eta) {
+            Some((_, outcome)) => *outcome = Outcome::Pd(Some(kl)),
+            None => self.tried.push((eta, Outcome::Pd(Some(kl)))),
+        }
+        Ok(kl)
+    }
+
+    fn solution(&mut self, eta: f64, kl: f64) -> Result<Solution> {
+        Ok(Solution { controller: self.pass_at(eta)?.controller(), eta, kl })
+    }
+
+    /// The smallest `eta` (to 1 %) for which the backward pass succeeds.
+    ///
+    /// # Errors
+    /// `NotPositiveDefinite` when even `ETA_MAX` fails.
+    pub fn pd_boundary(&mut self) -> Result<f64> {
+        if let Some(found) = &self.boundary {
+            return found.clone();
+        }
+        let found = self.find_boundary();
+        self.boundary = Some(found.clone());
+        found
+    }
+
+    /// Try `ETA_MIN`, grow by 10 until PD, then bisect the boundary in log space to 1 %.
+    fn find_boundary(&mut self) -> Result<f64> {
+        let mut eta = ETA_MIN;
+        let mut last_failure = None;
+        loop {
+            if self.is_pd(eta)? {
+                let Some(mut lo): Option<f64> = last_failure else {
+                    return Ok(eta);
+                };
+                let mut hi = eta;
+                while hi / lo >= 1.01 {
+                    let mid = (lo * hi).sqrt();
+                    if self.is_pd(mid)? {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                return Ok(hi);
+            }
+            if eta >= ETA_MAX {
+                return Err(self.failure(eta));
+            }
+            last_failure = Some(eta);
+            eta = (eta * 10.0).min(ETA_MAX);
+        }
+    }
+
+    /// Solves `min E[l] s.t. KL(p_new || p_old) <= epsilon` for the maximum-entropy controller.
+    ///
+    /// # Errors
+    /// As [`solve_eta`].
+    pub fn solve(&mut self, epsilon: f64) -> Result<Solution> {
+        if !(epsilon.is_finite() && epsilon > 0.0) {
+            return Err(crate::error::invalid("epsilon", format!("expected a positive finite number, got {epsilon}")));
+        }
+        let eta_pd = self.pd_boundary()?;
+        let kl = self.kl_at(eta_pd)?;
+        if kl <= (1.0 + KL_TOLERANCE) * epsilon {
+            return self.solution(eta_pd, kl);
+        }
+        if !self.is_pd(ETA_MAX)? {
+            return Err(self.failure(ETA_MAX));
+        }
+        let kl_top = self.kl_at(ETA_MAX)?;
+        if kl_top > (1.0 + KL_TOLERANCE) * epsilon && kl_top > KL_NOISE {
+            return Err(CoreError::EtaSearch {
+                message: format!("KL = {kl_top:.3e} > epsilon = {epsilon:.3e} even at eta = {ETA_MAX:.0e}"),
+            });
+        }
+        if kl_top > (1.0 + KL_TOLERANCE) * epsilon {
+            return self.solution(ETA_MAX, kl_top);
+        }
+        let (mut lo, mut hi) = (eta_pd, ETA_MAX);
+        let mut feasible = (ETA_MAX, kl_top);
+        for _ in 0..MAX_BISECTIONS {
+            if hi / lo < 1.0 + 1e-9 {
+                break;
+            }
+            let eta = (lo * hi).sqrt();
+            if !self.is_pd(eta)? {
+                lo = eta;
+                continue;
+            }
+            let kl = self.kl_at(eta)?;
+            if (kl - epsilon).abs() <= KL_TOLERANCE * epsilon {
+                return self.solution(eta, kl);
+            }
+            if kl > epsilon {
+                lo = eta;
+            } else {
+                hi = eta;
+                feasible = (eta, kl);
+            }
+        }
+        self.solution(feasible.0, feasible.1)
+    }
+}
+
 /// The smallest `eta` (to 1 %) for which the backward pass succeeds, with its controller.
 ///
 /// # Errors
 /// `NotPositiveDefinite` when even `ETA_MAX` fails.
 pub fn pd_boundary(model: &LocalModel, prev: &LinearGaussian) -> Result<(f64, LinearGaussian)> {
-    model.check_controller("prev", prev)?;
-    pd_boundary_with(model, &KlTerms::of(prev))
-}
-
-fn pd_boundary_with(model: &LocalModel, kl: &[KlTerms]) -> Result<(f64, LinearGaussian)> {
-    let backward = |eta: f64| backward_with(model, kl, eta);
-    let mut eta = ETA_MIN;
-    let mut last_failure = None;
-    loop {
-        match backward(eta) {
-            Ok(controller) => {
-                let Some(mut lo): Option<f64> = last_failure else {
-                    return Ok((eta, controller));
-                };
-                let (mut hi, mut best) = (eta, controller);
-                while hi / lo >= 1.01 {
-                    let mid = (lo * hi).sqrt();
-                    match backward(mid) {
-                        Ok(c) => (hi, best) = (mid, c),
-                        Err(CoreError::NotPositiveDefinite { .. }) => lo = mid,
-                        Err(e) => return Err(e),
-                    }
-                }
-                return Ok((hi, best));
-            }
-            Err(err @ CoreError::NotPositiveDefinite { .. }) => {
-                if eta >= ETA_MAX {
-                    return Err(err);
-                }
-                last_failure = Some(eta);
-                eta = (eta * 10.0).min(ETA_MAX);
-            }
-            Err(e) => return Err(e),
-        }
-    }
+    let kl_terms = KlTerms::of(prev);
+    let mut search = EtaSearch::new(model, prev, &kl_terms)?;
+    let eta = search.pd_boundary()?;
+    Ok((eta, search.pass_at(eta)?.controller()))
 }
 
 /// Solves `min E[l] s.t. KL(p_new || p_old) <= epsilon` for the maximum-entropy controller.
@@ -83,63 +281,18 @@ pub fn solve_eta(model: &LocalModel, prev: &LinearGaussian, epsilon: f64) -> Res
     solve_eta_with(model, prev, &KlTerms::of(prev), epsilon)
 }
 
-/// [`solve_eta`] with `prev`'s terms computed once by the caller (the line search solves
-/// several bounds from one old controller); `prev` must match the model.
+/// [`solve_eta`] with `prev`'s terms computed once by the caller (for several bounds from one
+/// old controller and one model, [`EtaSearch`] shares more).
 ///
 /// # Errors
-/// As [`solve_eta`].
+/// As [`solve_eta`]; `Shape` when `prev` or `kl_terms` do not match the model.
 pub fn solve_eta_with(
     model: &LocalModel,
     prev: &LinearGaussian,
     kl_terms: &[KlTerms],
     epsilon: f64,
 ) -> Result<Solution> {
-    if !(epsilon.is_finite() && epsilon > 0.0) {
-        return Err(crate::error::invalid("epsilon", format!("expected a positive finite number, got {epsilon}")));
-    }
-    let backward = |eta: f64| backward_with(model, kl_terms, eta);
-    let (eta_pd, controller) = pd_boundary_with(model, kl_terms)?;
-    let kl = kl_divergence(&controller, prev, model)?;
-    if kl <= (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution { controller, eta: eta_pd, kl });
-    }
-    let top = backward(ETA_MAX)?;
-    let kl_top = kl_divergence(&top, prev, model)?;
-    if kl_top > (1.0 + KL_TOLERANCE) * epsilon && kl_top > KL_NOISE {
-        return Err(CoreError::EtaSearch {
-            message: format!("KL = {kl_top:.3e} > epsilon = {epsilon:.3e} even at eta = {ETA_MAX:.0e}"),
-        });
-    }
-    if kl_top > (1.0 + KL_TOLERANCE) * epsilon {
-        return Ok(Solution { controller: top, eta: ETA_MAX, kl: kl_top });
-    }
-    let (mut lo, mut hi) = (eta_pd, ETA_MAX);
-    let mut feasible = Solution { controller: top, eta: ETA_MAX, kl: kl_top };
-    for _ in 0..MAX_BISECTIONS {
-        if hi / lo < 1.0 + 1e-9 {
-            break;
-        }
-        let eta = (lo * hi).sqrt();
-        let controller = match backward(eta) {
-            Ok(c) => c,
-            Err(CoreError::NotPositiveDefinite { .. }) => {
-                lo = eta;
-                continue;
-            }
-            Err(e) => return Err(e),
-        };
-        let kl = kl_divergence(&controller, prev, model)?;
-        if (kl - epsilon).abs() <= KL_TOLERANCE * epsilon {
-            return Ok(Solution { controller, eta, kl });
-        }
-        if kl > epsilon {
-            lo = eta;
-        } else {
-            hi = eta;
-            feasible = Solution { controller, eta, kl };
-        }
-    }
-    Ok(feasible)
+    EtaSearch::new(model, prev, kl_terms)?.solve(epsilon)
 }
 
 #[cfg(test)]
@@ -190,5 +343,35 @@ mod tests {
         let prev = LinearGaussian::initial(1, 1, &DVector::zeros(1), 1.0).unwrap();
         let (eta, _) = pd_boundary(&model, &prev).unwrap();
         assert!(eta > 2.0 && eta < 2.0 * 1.0101, "eta {eta}");
+    }
+
+    #[test]
+    fn one_search_for_several_bounds_gives_what_separate_searches_give() {
+        let model = kinematic_model(3, 50.0);
+        let prev = LinearGaussian::initial(1, 3, &DVector::from_element(3, 0.5), 2.0).unwrap();
+        let kl_terms = KlTerms::of(&prev);
+        let mut shared = EtaSearch::new(&model, &prev, &kl_terms).unwrap();
+        for epsilon in [30.0, 7.5, 1.875, 0.47, 1e6, 30.0] {
+            assert_eq!(shared.solve(epsilon).unwrap(), solve_eta(&model, &prev, epsilon).unwrap(), "eps {epsilon}");
+        }
+        // An indefinite cost: the boundary (and its error) is found once, the same each time.
+        let mut indefinite = kinematic_model(1, 0.0);
+        indefinite.final_xx = DMatrix::from_element(1, 1, -2.0);
+        let prev = LinearGaussian::initial(1, 1, &DVector::zeros(1), 1.0).unwrap();
+        let kl_terms = KlTerms::of(&prev);
+        let mut shared = EtaSearch::new(&indefinite, &prev, &kl_terms).unwrap();
+        for epsilon in [0.1, 10.0] {
+            assert_eq!(shared.solve(epsilon), solve_eta(&indefinite, &prev, epsilon));
+        }
+        assert_eq!(shared.pd_boundary().unwrap(), pd_boundary(&indefinite, &prev).unwrap().0);
+    }
+
+    #[test]
+    fn mismatched_terms_are_a_shape_error() {
+        let model = kinematic_model(2, 1.0);
+        let prev = LinearGaussian::initial(1, 2, &DVector::zeros(2), 1.0).unwrap();
+        let other = LinearGaussian::initial(2, 2, &DVector::zeros(2), 1.0).unwrap();
+        assert!(matches!(EtaSearch::new(&model, &prev, &KlTerms::of(&other)), Err(CoreError::Shape { .. })));
+        assert!(matches!(solve_eta_with(&model, &other, &KlTerms::of(&prev), 1.0), Err(CoreError::Shape { .. })));
     }
 }

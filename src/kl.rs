@@ -17,10 +17,57 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::controller::LinearGaussian;
-use crate::dense::{dot, frobenius_dot, gemm, mul_into, mul_tr_into, mul_vec_into, symmetrize};
+use crate::dense::{dot, gemm, gemm_nt, symmetrize_in_place, with_dims, Dims};
 use crate::error::Result;
+use crate::lqr::Pass;
 use crate::model::LocalModel;
 use crate::validate::check_result;
+
+/// What the propagation and the KL read of a controller at step `t`, column-major: `K_t (m, n)`,
+/// `k_t (m,)`, `A_t (m, m)` with `A_t A_t' = S_t`, `S_t (m, m)`, `log det S_t`.
+pub(crate) trait Steps {
+    fn gain(&self, t: usize) -> &[f64];
+    fn offset(&self, t: usize) -> &[f64];
+    fn sqrt_cov(&self, t: usize) -> &[f64];
+    fn cov(&self, t: usize) -> &[f64];
+    fn log_det_cov(&self, t: usize) -> f64;
+}
+
+impl Steps for LinearGaussian {
+    fn gain(&self, t: usize) -> &[f64] {
+        self.gains[t].as_slice()
+    }
+    fn offset(&self, t: usize) -> &[f64] {
+        self.offsets[t].as_slice()
+    }
+    fn sqrt_cov(&self, t: usize) -> &[f64] {
+        self.sqrt_cov[t].as_slice()
+    }
+    fn cov(&self, t: usize) -> &[f64] {
+        self.cov[t].as_slice()
+    }
+    fn log_det_cov(&self, t: usize) -> f64 {
+        self.log_det_cov[t]
+    }
+}
+
+impl Steps for Pass {
+    fn gain(&self, t: usize) -> &[f64] {
+        Pass::gain(self, t)
+    }
+    fn offset(&self, t: usize) -> &[f64] {
+        Pass::offset(self, t)
+    }
+    fn sqrt_cov(&self, t: usize) -> &[f64] {
+        Pass::sqrt_cov(self, t)
+    }
+    fn cov(&self, t: usize) -> &[f64] {
+        Pass::cov(self, t)
+    }
+    fn log_det_cov(&self, t: usize) -> f64 {
+        self.log_det_cov[t]
+    }
+}
 
 /// Means `(T+1, n)` and covariances `(T+1, n, n)` of the state marginals under `controller`.
 ///
@@ -28,15 +75,14 @@ use crate::validate::check_result;
 /// `Shape` when the controller does not match the model.
 pub fn state_marginals(model: &LocalModel, controller: &LinearGaussian) -> Result<Vec<(DVector<f64>, DMatrix<f64>)>> {
     model.check_controller("controller", controller)?;
-    let mut ws = Propagation::new(model.state_dim(), model.action_dim());
+    let (n, m) = (model.state_dim(), model.action_dim());
+    let mut ws = Propagation::new(model);
     let mut marginals = Vec::with_capacity(model.horizon() + 1);
-    let mut mean = model.x0_mean.clone();
-    let mut cov = model.x0_cov.clone();
     for t in 0..model.horizon() {
-        marginals.push((mean.clone(), cov.clone()));
-        ws.step(model, controller, t, &mut mean, &mut cov);
+        marginals.push((DVector::from_column_slice(&ws.mean), DMatrix::from_column_slice(n, n, &ws.cov)));
+        with_dims!(n, m, propagate(&mut ws, model, controller, t));
     }
-    marginals.push((mean, cov));
+    marginals.push((DVector::from_column_slice(&ws.mean), DMatrix::from_column_slice(n, n, &ws.cov)));
     let values = marginals.iter().flat_map(|(mean, cov)| mean.iter().chain(cov.iter()).copied());
     check_result("state marginals", values)?;
     Ok(marginals)
@@ -49,91 +95,129 @@ pub fn state_marginals(model: &LocalModel, controller: &LinearGaussian) -> Resul
 pub fn kl_divergence(new: &LinearGaussian, prev: &LinearGaussian, model: &LocalModel) -> Result<f64> {
     model.check_controller("new", new)?;
     model.check_controller("prev", prev)?;
-    let (n, m) = (model.state_dim(), model.action_dim());
-    let mut ws = Propagation::new(n, m);
-    let mut mean = model.x0_mean.clone();
-    let mut cov = model.x0_cov.clone();
-    let mut d_gain = DMatrix::zeros(m, n);
-    let mut d_mean = DVector::zeros(m);
-    let mut p_dgain = DMatrix::zeros(m, n);
-    let mut dgain_cov = DMatrix::zeros(m, n);
-    let mut p_dmean = vec![0.0; m];
-    let mut total = 0.0;
-    for t in 0..model.horizon() {
-        let p_old = &prev.precision[t];
-        d_gain.copy_from(&new.gains[t]);
-        d_gain -= &prev.gains[t];
-        mul_vec_into(&d_gain, mean.as_slice(), d_mean.as_mut_slice());
-        d_mean += &new.offsets[t];
-        d_mean -= &prev.offsets[t];
-        let trace_cov = frobenius_dot(p_old, &new.cov[t]);
-        // tr(dK' P dK Sigma) = sum((P dK) .* (dK Sigma)).
-        mul_into(p_old, &d_gain, &mut p_dgain);
-        mul_into(&d_gain, &cov, &mut dgain_cov);
-        let gain_term = frobenius_dot(&p_dgain, &dgain_cov);
-        mul_vec_into(p_old, d_mean.as_slice(), &mut p_dmean);
-        let mean_term = dot(d_mean.as_slice(), &p_dmean);
-        total += 0.5 * (trace_cov - m as f64 + prev.log_det_cov[t] - new.log_det_cov[t] + mean_term + gain_term);
-        ws.step(model, new, t, &mut mean, &mut cov);
-    }
+    kl_of(new, prev, model)
+}
+
+/// [`kl_divergence`] of any controller's steps (a backward pass's arrays, during the eta
+/// search); the sizes are the caller's to check.
+pub(crate) fn kl_of(new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> Result<f64> {
+    let total = with_dims!(model.state_dim(), model.action_dim(), kl_pass(new, prev, model));
     check_result("KL divergence", [total])?;
     Ok(total.max(0.0))
 }
 
-/// Scratch space of the marginal propagation, allocated once per pass.
+fn kl_pass<D: Dims>(d: D, new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> f64 {
+    let (n, m) = (d.n(), d.m());
+    let mut ws = Propagation::new(model);
+    let mut kl = KlScratch::new(n, m);
+    let KlScratch { d_gain, d_mean, p_dgain, dgain_cov, p_dmean } = &mut kl;
+    let (d_gain, d_mean, p_dgain, dgain_cov, p_dmean) =
+        (&mut d_gain[..m * n], &mut d_mean[..m], &mut p_dgain[..m * n], &mut dgain_cov[..m * n], &mut p_dmean[..m]);
+    let mut total = 0.0;
+    for t in 0..model.horizon() {
+        let p_old = &prev.precision[t].as_slice()[..m * m];
+        for ((d, a), b) in d_gain.iter_mut().zip(new.gain(t)).zip(prev.gains[t].as_slice()) {
+            *d = a - b;
+        }
+        gemm(m, n, 1, d_gain, &ws.mean, d_mean);
+        for ((d, a), b) in d_mean.iter_mut().zip(new.offset(t)).zip(prev.offsets[t].as_slice()) {
+            *d = *d + a - b;
+        }
+        let trace_cov = dot(p_old, &new.cov(t)[..m * m]);
+        // tr(dK' P dK Sigma) = sum((P dK) .* (dK Sigma)).
+        gemm(m, m, n, p_old, d_gain, p_dgain);
+        gemm(m, n, n, d_gain, &ws.cov, dgain_cov);
+        let gain_term = dot(p_dgain, dgain_cov);
+        gemm(m, m, 1, p_old, d_mean, p_dmean);
+        let mean_term = dot(d_mean, p_dmean);
+        total += 0.5 * (trace_cov - m as f64 + prev.log_det_cov[t] - new.log_det_cov(t) + mean_term + gain_term);
+        propagate(d, &mut ws, model, new, t);
+    }
+    total
+}
+
+/// The marginal `N(mu_t, Sigma_t)` being propagated, and scratch space, allocated once per pass.
 struct Propagation {
-    closed_loop: DMatrix<f64>,
-    closed_cov: DMatrix<f64>,
-    fu_a: DMatrix<f64>,
+    mean: Vec<f64>,
+    cov: Vec<f64>,
+    closed_loop: Vec<f64>,
+    closed_cov: Vec<f64>,
+    fu_a: Vec<f64>,
+    noise: Vec<f64>,
     next_mean: Vec<f64>,
     scratch: Vec<f64>,
 }
 
-impl Propagation {
-    fn new(n: usize, m: usize) -> Self {
-        Self {
-            closed_loop: DMatrix::zeros(n, n),
-            closed_cov: DMatrix::zeros(n, n),
-            fu_a: DMatrix::zeros(n, m),
-            next_mean: vec![0.0; n],
-            scratch: vec![0.0; n],
-        }
-    }
+/// Scratch space of the KL terms.
+struct KlScratch {
+    d_gain: Vec<f64>,
+    d_mean: Vec<f64>,
+    p_dgain: Vec<f64>,
+    dgain_cov: Vec<f64>,
+    p_dmean: Vec<f64>,
+}
 
-    /// `N(mu_t, Sigma_t) -> N(mu_{t+1}, Sigma_{t+1})` in place:
-    /// `x_{t+1} = (F_x + F_u K) x + F_u (k + A eps) + f + w`.
-    fn step(
-        &mut self,
-        model: &LocalModel,
-        controller: &LinearGaussian,
-        t: usize,
-        mean: &mut DVector<f64>,
-        cov: &mut DMatrix<f64>,
-    ) {
-        let n = mean.len();
-        let m = controller.action_dim();
-        let f = model.dyn_matrix[t].as_slice();
-        let (f_x, f_u) = f.split_at(n * n); // column-major: the first n columns are F_x
-        gemm(n, m, n, f_u, controller.gains[t].as_slice(), self.closed_loop.as_mut_slice());
-        for (c, fx) in self.closed_loop.as_mut_slice().iter_mut().zip(f_x) {
-            *c += fx;
+impl Propagation {
+    /// At `N(x0_mean, x0_cov)`.
+    fn new(model: &LocalModel) -> Self {
+        let (n, m) = (model.state_dim(), model.action_dim());
+        let zeros = |len: usize| vec![0.0; len];
+        Self {
+            mean: model.x0_mean.as_slice().to_vec(),
+            cov: model.x0_cov.as_slice().to_vec(),
+            closed_loop: zeros(n * n),
+            closed_cov: zeros(n * n),
+            fu_a: zeros(n * m),
+            noise: zeros(n * n),
+            next_mean: zeros(n),
+            scratch: zeros(n),
         }
-        mul_vec_into(&self.closed_loop, mean.as_slice(), &mut self.next_mean);
-        gemm(n, m, 1, f_u, controller.offsets[t].as_slice(), &mut self.scratch);
-        for ((x, a), b) in self.next_mean.iter_mut().zip(&self.scratch).zip(model.dyn_offset[t].iter()) {
-            *x += a + b;
-        }
-        mean.as_mut_slice().copy_from_slice(&self.next_mean);
-        gemm(n, m, m, f_u, controller.sqrt_cov[t].as_slice(), self.fu_a.as_mut_slice());
-        mul_into(&self.closed_loop, cov, &mut self.closed_cov);
-        mul_tr_into(&self.closed_cov, &self.closed_loop, cov);
-        let mut noise = DMatrix::zeros(n, n);
-        mul_tr_into(&self.fu_a, &self.fu_a, &mut noise);
-        *cov += &noise;
-        *cov += &model.dyn_cov[t];
-        let symmetric = symmetrize(std::mem::replace(cov, DMatrix::zeros(0, 0)));
-        *cov = symmetric;
     }
+}
+
+impl KlScratch {
+    fn new(n: usize, m: usize) -> Self {
+        let zeros = |len: usize| vec![0.0; len];
+        Self {
+            d_gain: zeros(m * n),
+            d_mean: zeros(m),
+            p_dgain: zeros(m * n),
+            dgain_cov: zeros(m * n),
+            p_dmean: zeros(m),
+        }
+    }
+}
+
+/// `N(mu_t, Sigma_t) -> N(mu_{t+1}, Sigma_{t+1})` in place:
+/// `x_{t+1} = (F_x + F_u K) x + F_u (k + A eps) + f + w`.
+#[inline(always)]
+fn propagate<D: Dims>(d: D, ws: &mut Propagation, model: &LocalModel, controller: &impl Steps, t: usize) {
+    let (n, m) = (d.n(), d.m());
+    let f = &model.dyn_matrix[t].as_slice()[..n * (n + m)];
+    let (f_x, f_u) = f.split_at(n * n); // column-major: the first n columns are F_x
+    let closed_loop = &mut ws.closed_loop[..n * n];
+    gemm(n, m, n, f_u, controller.gain(t), closed_loop);
+    for (c, fx) in closed_loop.iter_mut().zip(f_x) {
+        *c += fx;
+    }
+    let next_mean = &mut ws.next_mean[..n];
+    gemm(n, n, 1, closed_loop, &ws.mean, next_mean);
+    gemm(n, m, 1, f_u, controller.offset(t), &mut ws.scratch);
+    for ((x, a), b) in next_mean.iter_mut().zip(&ws.scratch).zip(model.dyn_offset[t].as_slice()) {
+        *x += a + b;
+    }
+    ws.mean.copy_from_slice(next_mean);
+    gemm(n, m, m, f_u, controller.sqrt_cov(t), &mut ws.fu_a);
+    gemm(n, n, n, closed_loop, &ws.cov, &mut ws.closed_cov);
+    let cov = &mut ws.cov[..n * n];
+    gemm_nt(n, n, n, &ws.closed_cov, closed_loop, cov);
+    let noise = &mut ws.noise[..n * n];
+    gemm_nt(n, m, n, &ws.fu_a, &ws.fu_a, noise);
+    for ((c, e), w) in cov.iter_mut().zip(noise.iter()).zip(model.dyn_cov[t].as_slice()) {
+        *c += e;
+        *c += w;
+    }
+    symmetrize_in_place(n, cov);
 }
 
 /// Expected value of the model's quadratic cost (constants dropped) under `controller`:
@@ -174,6 +258,7 @@ fn quadratic_expectation(h: &DMatrix<f64>, b: &DVector<f64>, mean: &DVector<f64>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dense::{Fixed, Sizes};
 
     fn model(horizon: usize) -> LocalModel {
         LocalModel {
@@ -247,5 +332,33 @@ mod tests {
         // x1 = (0.8 - 0.5) x0 + 0.3 + 0.1 + noise.
         assert!((marg[1].0[0] - (0.3 * 1.0 + 0.4)).abs() < 1e-14);
         assert!((marg[1].1[(0, 0)] - (0.09 * 0.5 + 0.2 + 0.01)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn fixed_and_runtime_sizes_give_the_same_kl_bit_for_bit() {
+        let f = DMatrix::from_row_slice(2, 4, &[0.9, 0.1, 0.5, -0.2, -0.3, 1.1, 0.0, 0.7]);
+        let mut m = model(3);
+        m.dyn_matrix = vec![f; 3];
+        m.dyn_offset = vec![DVector::from_vec(vec![0.1, -0.2]); 3];
+        m.dyn_cov = vec![DMatrix::identity(2, 2) * 0.01; 3];
+        m.cost_zz = vec![DMatrix::zeros(4, 4); 3];
+        m.cost_z = vec![DVector::zeros(4); 3];
+        m.final_xx = DMatrix::zeros(2, 2);
+        m.final_x = DVector::zeros(2);
+        m.x0_mean = DVector::from_vec(vec![1.0, -1.0]);
+        m.x0_cov = DMatrix::identity(2, 2) * 0.5;
+        let controller = |g: f64, s: f64| {
+            LinearGaussian::new(
+                vec![DMatrix::from_row_slice(2, 2, &[g, 0.1, -0.2, g]); 3],
+                vec![DVector::from_vec(vec![0.3, g]); 3],
+                vec![DMatrix::from_row_slice(2, 2, &[s, 0.1, 0.1, s]); 3],
+            )
+            .unwrap()
+        };
+        let (new, prev) = (controller(-0.4, 0.5), controller(0.2, 1.3));
+        let fixed = kl_pass(Fixed::<2, 2>, &new, &prev, &m);
+        assert_eq!(fixed, kl_pass(Sizes { n: 2, m: 2 }, &new, &prev, &m));
+        assert_eq!(fixed.max(0.0), kl_divergence(&new, &prev, &m).unwrap());
+        assert!(fixed > 0.0);
     }
 }

@@ -10,25 +10,20 @@ use nalgebra::DVector;
 use super::config::Config;
 use crate::controller::LinearGaussian;
 use crate::error::Result;
-use crate::eta::{solve_eta_with, Solution};
+use crate::eta::{EtaSearch, Solution};
 use crate::kl::kl_divergence;
-use crate::lqr::KlTerms;
 use crate::model::LocalModel;
 
 /// An active set of stiff quadratic penalties pins the joints that the free step drives out of
 /// their box (so the other joints re-optimise with them held), re-solved up to three times; a
-/// last small excess is removed by shifting `k_t`, and the KL is that of the result.
+/// last small excess is removed by shifting `k_t`, and the KL is that of the result. `search`
+/// holds the model and the old controller (and what earlier bounds on them computed).
 ///
 /// # Errors
 /// From the eta search.
-pub(super) fn solve_within_bounds(
-    config: &Config,
-    model: &LocalModel,
-    prev: &LinearGaussian,
-    kl_terms: &[KlTerms],
-    epsilon: f64,
-) -> Result<Solution> {
-    let free = solve_eta_with(model, prev, kl_terms, epsilon)?;
+pub(super) fn solve_within_bounds(config: &Config, search: &mut EtaSearch, epsilon: f64) -> Result<Solution> {
+    let free = search.solve(epsilon)?;
+    let (model, prev) = (search.model(), search.prev());
     if config.bounds.is_none() && config.envelope.is_none() {
         return Ok(free);
     }
@@ -48,7 +43,7 @@ pub(super) fn solve_within_bounds(
             penalised.cost_zz[t][(n + i, n + i)] += stiffness;
             penalised.cost_z[t][n + i] -= stiffness * bound;
         }
-        sol = solve_eta_with(&penalised, prev, kl_terms, epsilon)?;
+        sol = EtaSearch::new(&penalised, prev, search.kl_terms())?.solve(epsilon)?;
         pinned = true;
     }
     let mut controller = sol.controller;

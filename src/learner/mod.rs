@@ -32,7 +32,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::batch::Batch;
 use crate::controller::LinearGaussian;
 use crate::error::{invalid, shape_error, CoreError, Result};
-use crate::eta::Solution;
+use crate::eta::{EtaSearch, Solution};
 use crate::kl::expected_cost;
 use crate::lqr::KlTerms;
 use crate::model::LocalModel;
@@ -263,7 +263,8 @@ impl Learner {
 
     /// The KL-bounded step from the current controller on `model` at the current epsilon.
     fn step_from(&self, model: &LocalModel) -> Result<Solution> {
-        solve_within_bounds(&self.config, model, &self.controller, &KlTerms::of(&self.controller), self.epsilon)
+        let kl_terms = KlTerms::of(&self.controller);
+        solve_within_bounds(&self.config, &mut EtaSearch::new(model, &self.controller, &kl_terms)?, self.epsilon)
     }
 
     fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
@@ -272,7 +273,9 @@ impl Learner {
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
             let epsilon = 0.5 * self.epsilon.min(acc.step_kl);
-            let sol = solve_within_bounds(&self.config, &acc.model, &acc.sampler, &KlTerms::of(&acc.sampler), epsilon)?;
+            let kl_terms = KlTerms::of(&acc.sampler);
+            let sol =
+                solve_within_bounds(&self.config, &mut EtaSearch::new(&acc.model, &acc.sampler, &kl_terms)?, epsilon)?;
             let message = format!(
                 "rejected: batch cost {batch_cost:.6e} > accepted {:.6e}; epsilon {epsilon_before:.3e} -> {epsilon:.3e}",
                 acc.batch_cost
@@ -324,9 +327,11 @@ impl Learner {
         epsilons.extend(self.config.search_factors.iter().map(|f| f * self.epsilon));
         let mut candidates: Vec<Candidate> = Vec::with_capacity(epsilons.len());
         let mut first_error = None;
-        let kl_terms = KlTerms::of(&self.controller); // one old controller for every candidate
+        // One model and one old controller for every candidate: their searches share their work.
+        let kl_terms = KlTerms::of(&self.controller);
+        let mut search = EtaSearch::new(&fitted.model, &self.controller, &kl_terms)?;
         for epsilon in epsilons {
-            match solve_within_bounds(&self.config, &fitted.model, &self.controller, &kl_terms, epsilon) {
+            match solve_within_bounds(&self.config, &mut search, epsilon) {
                 // Where the bound is inactive several epsilons give the same controller.
                 Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
                 Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
