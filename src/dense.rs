@@ -10,7 +10,7 @@
 //!
 //! Every kernel fixes its order of floating-point operations (documented where it matters):
 //! the results do not depend on the sizes being fixed or not, and the kernels that replace a
-//! nalgebra routine (the Cholesky factorisation) reproduce its order, so the numbers
+//! nalgebra routine (the Cholesky factorisation and its solve, [`dot8`]) reproduce its order, so the numbers
 //! are the same as with nalgebra, bit for bit.
 
 use nalgebra::DMatrix;
@@ -183,7 +183,7 @@ pub(crate) fn row_dots(len: usize, count: usize, a: &[f64], stride: usize, x: &[
         }
         // The tail in order, as `Iterator::sum` adds it (from -0.0, which changes no sum).
         let mut tail = [-0.0f64; ROWS];
-        for (k, xk) in x.iter().enumerate().skip(4 * chunks) {
+        for (k, xk) in (4 * chunks..len).zip(&x[4 * chunks..]) {
             for (s, v) in tail[..width].iter_mut().zip(row(k)) {
                 *s += v * xk;
             }
@@ -193,6 +193,32 @@ pub(crate) fn row_dots(len: usize, count: usize, a: &[f64], stride: usize, x: &[
         }
         start += ROWS;
     }
+}
+
+/// blocks of 8, added pairwise into the result, then the tail in order.
+#[inline(always)]
+pub(crate) fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    debug_assert_eq!(a.len(), b.len());
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let (a_chunks, b_chunks) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (a_tail, b_tail) = (a_chunks.remainder(), b_chunks.remainder());
+    let mut acc = [0.0f64; 8];
+    for (x, y) in a_chunks.zip(b_chunks) {
+        let x: &[f64; 8] = x.try_into().expect("chunks of 8");
+        let y: &[f64; 8] = y.try_into().expect("chunks of 8");
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut res = 0.0;
+    for l in 0..4 {
+        res += acc[l] + acc[l + 4];
+    }
+    for (x, y) in a_tail.iter().zip(b_tail) {
+        res += x * y;
+    }
+    res
 }
 
 /// The `R x C` block of dots `a_r . b_c`, each summed exactly as [`dot`] does: one pass over
@@ -253,6 +279,17 @@ pub(crate) fn gram_into(rows: usize, cols: usize, a: &[f64], out: &mut [f64]) {
     }
     if j < cols {
         put(j, j, dot(col(j), col(j)));
+    }
+}
+
+/// [`dot8`] (nalgebra's `tr_mul`).
+pub(crate) fn tr_mul8_into(rows: usize, acols: usize, bcols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
+    let (a, b, out) = (&a[..rows * acols], &b[..rows * bcols], &mut out[..acols * bcols]);
+    for j in 0..bcols {
+        let b_col = &b[j * rows..(j + 1) * rows];
+        for i in 0..acols {
+            out[i + j * acols] = dot8(&a[i * rows..(i + 1) * rows], b_col);
+        }
     }
 }
 
@@ -347,6 +384,18 @@ pub(crate) fn cholesky_solve_rows(m: usize, l: &[f64], bt: &mut [f64], cols: usi
             for (x, s) in bt[row(i)].iter_mut().zip(&s) {
                 *x = (*x - s) / pivot;
             }
+        }
+    }
+}
+
+/// `Cholesky::solve`, bit for bit.
+pub(crate) fn cholesky_solve8(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
+    let l = &l[..m * m];
+    for x in b[..m * cols].chunks_exact_mut(m.max(1)) {
+        forward_substitute(m, l, x);
+        for i in (0..m).rev() {
+            let s = dot8(&l[i * m + i + 1..(i + 1) * m], &x[i + 1..m]);
+            x[i] = (x[i] - s) / l[i + i * m];
         }
     }
 }
@@ -465,6 +514,10 @@ mod tests {
             assert_eq!(factor.lower_triangle(), chol.l());
             let mut b = sample(m, 2, 2.0);
             let expected = chol.solve(&b);
+            let mut b8 = sample(m, 3, 1.1);
+            let expected8 = chol.solve(&b8);
+            cholesky_solve8(m, factor.as_slice(), b8.as_mut_slice(), 3);
+            assert_eq!(b8, expected8);
             let mut bt = b.transpose();
             cholesky_solve(m, factor.as_slice(), b.as_mut_slice(), 2);
             assert!((&b - &expected).amax() < 1e-12 * expected.amax());
@@ -501,6 +554,8 @@ mod tests {
         for len in [0, 1, 3, 4, 7, 8, 9, 17, 40] {
             let a: Vec<f64> = (0..len).map(|i| (i as f64 * 0.7).cos() * 1e3).collect();
             let b: Vec<f64> = (0..len).map(|i| (i as f64 * 1.3).sin()).collect();
+            // nalgebra's own dot, bit for bit.
+            assert_eq!(dot8(&a, &b), DVector::from_vec(a.clone()).dot(&DVector::from_vec(b.clone())));
             let exact: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
             assert!((dot(&a, &b) - exact).abs() <= 1e-12 * (1.0 + exact.abs()));
         }
@@ -519,7 +574,10 @@ mod tests {
             }
             assert!((&g - a.tr_mul(&a)).amax() < 1e-12 * g.amax());
             let b = sample(rows, 3, 0.9);
-            assert!((tr_mul(&a, &b) - a.tr_mul(&b)).amax() < 1e-12 * a.amax() * b.amax() * rows as f64);
+            let mut out = DMatrix::zeros(cols, 3);
+            tr_mul8_into(rows, cols, 3, a.as_slice(), b.as_slice(), out.as_mut_slice());
+            assert_eq!(out, a.tr_mul(&b));
+            assert!((tr_mul(&a, &b) - a.tr_mul(&b)).amax() < 1e-12 * out.amax());
         }
         let a = sample(3, 4, 0.1);
         let b = sample(4, 2, 0.2);

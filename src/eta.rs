@@ -10,7 +10,7 @@
 
 use crate::controller::LinearGaussian;
 use crate::error::{shape_error, CoreError, Result};
-use crate::kl::kl_of;
+use crate::kl::{kl_in, KlWorkspace};
 use crate::lqr::{KlTerms, OldTerms, Pass};
 use crate::model::LocalModel;
 
@@ -59,6 +59,7 @@ pub struct EtaSearch<'a> {
     latest: usize,
     tried: Vec<(f64, Outcome)>,
     boundary: Option<Result<f64>>,
+    kl_workspace: KlWorkspace,
 }
 
 impl<'a> EtaSearch<'a> {
@@ -88,6 +89,7 @@ impl<'a> EtaSearch<'a> {
             latest: 0,
             tried: Vec::new(),
             boundary: None,
+            kl_workspace: KlWorkspace::new(model),
         })
     }
 
@@ -139,14 +141,18 @@ impl<'a> EtaSearch<'a> {
     }
 
     /// The slot holding the pass at `eta`, running it if neither does.
-    fn pass_at(&mut self, eta: f64) -> Result<&Pass> {
-        let slot = match self.pass_eta.iter().position(|e| *e == Some(eta)) {
-            Some(slot) => slot,
+    fn slot_at(&mut self, eta: f64) -> Result<usize> {
+        match self.pass_eta.iter().position(|e| *e == Some(eta)) {
+            Some(slot) => Ok(slot),
             None => {
                 self.run(eta)?;
-                self.latest
+                Ok(self.latest)
             }
-        };
+        }
+    }
+
+    fn pass_at(&mut self, eta: f64) -> Result<&Pass> {
+        let slot = self.slot_at(eta)?;
         Ok(&self.passes[slot])
     }
 
@@ -156,7 +162,8 @@ impl<'a> EtaSearch<'a> {
             return Ok(*kl);
         }
         let (model, prev) = (self.model, self.prev);
-        let kl = kl_of(self.pass_at(eta)?, prev, model)?;
+        let slot = self.slot_at(eta)?;
+        let kl = kl_in(&mut self.kl_workspace, &self.passes[slot], prev, model)?;
         match self.tried.iter_mut().find(|(e, _)| *e == eta) {
             Some((_, outcome)) => *outcome = Outcome::Pd(Some(kl)),
             None => self.tried.push((eta, Outcome::Pd(Some(kl)))),

@@ -101,16 +101,33 @@ pub fn kl_divergence(new: &LinearGaussian, prev: &LinearGaussian, model: &LocalM
 /// [`kl_divergence`] of any controller's steps (a backward pass's arrays, during the eta
 /// search); the sizes are the caller's to check.
 pub(crate) fn kl_of(new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> Result<f64> {
-    let total = with_dims!(model.state_dim(), model.action_dim(), kl_pass(new, prev, model));
+    kl_in(&mut KlWorkspace::new(model), new, prev, model)
+}
+
+/// [`kl_of`] in scratch space kept by the caller (the eta search computes many KLs).
+pub(crate) fn kl_in(ws: &mut KlWorkspace, new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> Result<f64> {
+    ws.propagation.restart(model);
+    let total = with_dims!(model.state_dim(), model.action_dim(), kl_pass(ws, new, prev, model));
     check_result("KL divergence", [total])?;
     Ok(total.max(0.0))
 }
 
-fn kl_pass<D: Dims>(d: D, new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> f64 {
+/// The scratch space of [`kl_in`], for one model's sizes.
+pub(crate) struct KlWorkspace {
+    propagation: Propagation,
+    terms: KlScratch,
+}
+
+impl KlWorkspace {
+    pub(crate) fn new(model: &LocalModel) -> Self {
+        Self { propagation: Propagation::new(model), terms: KlScratch::new(model.state_dim(), model.action_dim()) }
+    }
+}
+
+fn kl_pass<D: Dims>(d: D, ws: &mut KlWorkspace, new: &impl Steps, prev: &LinearGaussian, model: &LocalModel) -> f64 {
     let (n, m) = (d.n(), d.m());
-    let mut ws = Propagation::new(model);
-    let mut kl = KlScratch::new(n, m);
-    let KlScratch { d_gain, d_mean, p_dgain, dgain_cov, p_dmean } = &mut kl;
+    let KlWorkspace { propagation: ws, terms } = ws;
+    let KlScratch { d_gain, d_mean, p_dgain, dgain_cov, p_dmean } = terms;
     let (d_gain, d_mean, p_dgain, dgain_cov, p_dmean) =
         (&mut d_gain[..m * n], &mut d_mean[..m], &mut p_dgain[..m * n], &mut dgain_cov[..m * n], &mut p_dmean[..m]);
     let mut total = 0.0;
@@ -131,7 +148,7 @@ fn kl_pass<D: Dims>(d: D, new: &impl Steps, prev: &LinearGaussian, model: &Local
         gemm(m, m, 1, p_old, d_mean, p_dmean);
         let mean_term = dot(d_mean, p_dmean);
         total += 0.5 * (trace_cov - m as f64 + prev.log_det_cov[t] - new.log_det_cov(t) + mean_term + gain_term);
-        propagate(d, &mut ws, model, new, t);
+        propagate(d, ws, model, new, t);
     }
     total
 }
@@ -172,6 +189,14 @@ impl Propagation {
             next_mean: zeros(n),
             scratch: zeros(n),
         }
+    }
+}
+
+impl Propagation {
+    /// Back at `N(x0_mean, x0_cov)`.
+    fn restart(&mut self, model: &LocalModel) {
+        self.mean.copy_from_slice(model.x0_mean.as_slice());
+        self.cov.copy_from_slice(model.x0_cov.as_slice());
     }
 }
 
@@ -356,8 +381,8 @@ mod tests {
             .unwrap()
         };
         let (new, prev) = (controller(-0.4, 0.5), controller(0.2, 1.3));
-        let fixed = kl_pass(Fixed::<2, 2>, &new, &prev, &m);
-        assert_eq!(fixed, kl_pass(Sizes { n: 2, m: 2 }, &new, &prev, &m));
+        let fixed = kl_pass(Fixed::<2, 2>, &mut KlWorkspace::new(&m), &new, &prev, &m);
+        assert_eq!(fixed, kl_pass(Sizes { n: 2, m: 2 }, &mut KlWorkspace::new(&m), &new, &prev, &m));
         assert_eq!(fixed.max(0.0), kl_divergence(&new, &prev, &m).unwrap());
         assert!(fixed > 0.0);
     }

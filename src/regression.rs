@@ -352,19 +352,23 @@ pub fn fit_dynamics_step(
     let samples = z.nrows();
     let (z_mean, zc) = centre(z);
     let (y_mean, yc) = centre(y);
-    let full_gram = dense::gram(&zc);
+    let mut gram = dense::gram(&zc);
     // An overflowing column would be dropped as if constant: refuse it instead.
-    check_result("dynamics fit", full_gram.iter().chain(yc.iter()).copied())?;
-    let largest = full_gram.diagonal().max();
-    let kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && full_gram[(j, j)] > 1e-12 * largest).collect();
-    let zk = DMatrix::from_fn(samples, kept.len(), |i, j| zc[(i, kept[j])]);
-    let mut gram = DMatrix::from_fn(kept.len(), kept.len(), |i, j| full_gram[(kept[i], kept[j])]);
+    check_result("dynamics fit", gram.iter().chain(yc.iter()).copied())?;
+    let largest = gram.diagonal().max();
+    let kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && gram[(j, j)] > 1e-12 * largest).collect();
+    // The usual case keeps every column: no copies.
+    let all_kept = kept.len() == z.ncols();
+    let zk = if all_kept { zc } else { DMatrix::from_fn(samples, kept.len(), |i, j| zc[(i, kept[j])]) };
+    if !all_kept {
+        gram = DMatrix::from_fn(kept.len(), kept.len(), |i, j| gram[(kept[i], kept[j])]);
+    }
     for i in 0..kept.len() {
         gram[(i, i)] *= 1.0 + ridge;
     }
     let rhs = dense::tr_mul(&zk, &yc);
-    let coef_kept = match gram.clone().cholesky() {
-        Some(chol) => chol.solve(&rhs),
+    let coef_kept = match cholesky_solve(&gram, &rhs) {
+        Some(solution) => solution,
         // Only with ridge = 0 and collinear columns: the minimum-norm solution.
         None => {
             let svd = gram.svd(true, true);
@@ -385,6 +389,19 @@ pub fn fit_dynamics_step(
     let residual = &yc - dense::mul(&zk, &coef_kept);
     let cov = dense::gram(&residual) / samples as f64;
     Ok((f_mat, f_vec, cov))
+}
+
+/// `gram^-1 rhs` by a Cholesky factorisation, `None` when `gram` is not positive definite:
+/// nalgebra's `gram.clone().cholesky()?.solve(rhs)`, bit for bit, with one copy of each.
+fn cholesky_solve(gram: &DMatrix<f64>, rhs: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let m = gram.nrows();
+    let mut factor = gram.clone();
+    if !dense::cholesky_in_place(m, factor.as_mut_slice()) {
+        return None;
+    }
+    let mut solution = rhs.clone();
+    dense::cholesky_solve8(m, factor.as_slice(), solution.as_mut_slice(), rhs.ncols());
+    Some(solution)
 }
 
 /// Fits `c ≈ c0 + g'(x - xbar) + 1/2 (x - xbar)' H (x - xbar)` to the rows of `x (N, d)`.
@@ -511,10 +528,14 @@ fn ridge_solve(phi: &DMatrix<f64>, y: &DVector<f64>, lambda: f64) -> DVector<f64
     for i in 0..gram.nrows() {
         gram[(i, i)] += lambda;
     }
-    let rhs = phi.tr_mul(y);
-    match gram.clone().cholesky() {
-        Some(chol) => chol.solve(&rhs),
-        None => gram.svd(true, true).solve(&rhs, 1e-12).unwrap_or_else(|_| DVector::zeros(phi.ncols())),
+    let (samples, p) = phi.shape();
+    let mut rhs = DMatrix::zeros(p, 1);
+    dense::tr_mul8_into(samples, p, 1, phi.as_slice(), y.as_slice(), rhs.as_mut_slice());
+    match cholesky_solve(&gram, &rhs) {
+        Some(solution) => DVector::from_column_slice(solution.as_slice()),
+        None => {
+            gram.svd(true, true).solve(&rhs, 1e-12).map_or_else(|_| DVector::zeros(p), |s| s.column(0).into_owned())
+        }
     }
 }
 
