@@ -7,7 +7,8 @@ fixed={"mode": "kinematic"})`` on a ``concurrent.futures.ProcessPoolExecutor`` o
 start-up and imports are not timed), no progress bar, no file; and the CPU time of the
 workers (``getrusage`` of the children, less that of a pool that only starts up), which other
 work on the machine disturbs less than the wall time. Also printed: the settings that converge
-(majority of seeds) in S and R, so that two versions can be seen to compute the same study.
+(majority of seeds) in S and R and a digest of every run's learning curve, so that two versions
+can be seen to compute the same study.
 
 ``--compare PYTHON [PYTHON ...]``: the same measurement by each of these interpreters (each
 imports the ilqg_rs installed in its own environment), run as child processes of this script,
@@ -28,6 +29,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import concurrent.futures as cf
+import hashlib
 import json
 import resource
 import statistics
@@ -73,6 +75,9 @@ def measure(seeds: int, workers: int, quick: bool) -> dict:
         wall = time.perf_counter() - start
     cpu = _children_cpu() - before - startup
     axes = list(grid)
+    # Every run's learning curve, in the study's order: equal digests, equal studies.
+    curves = json.dumps([list(map(float, curve)) for curve in frame["curve"]])
+    digest = hashlib.sha256(curves.encode()).hexdigest()[:12]
     converged = {}
     for situation in ("S", "R"):
         rows = frame[frame["situation"] == situation]
@@ -86,6 +91,7 @@ def measure(seeds: int, workers: int, quick: bool) -> dict:
         "runs": len(frame),
         "errors": int(frame["error"].notna().sum()),
         "converged": converged,
+        "curves": digest,
     }
 
 
@@ -106,10 +112,10 @@ def compare(pythons: list[str], args: argparse.Namespace) -> None:
         f"median of {args.repeat} alternating rounds\n"
     )
     print(
-        "| ilqg_rs | runs | converged S | converged R | wall s (each round) | wall s median "
+        "| ilqg_rs | runs | converged S | converged R | curves | wall s (each round) | wall s median "
         "| workers' CPU s median | wall / first | CPU / first |"
     )
-    print("|---|---:|---:|---:|---|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---|---|---:|---:|---:|---:|")
     first = {key: statistics.median(r[key] for r in results[pythons[0]]) for key in ("wall", "cpu")}
     for python in pythons:
         rows = results[python]
@@ -119,7 +125,8 @@ def compare(pythons: list[str], args: argparse.Namespace) -> None:
         each = ", ".join(f"{r['wall']:.2f}" for r in rows)
         print(
             f"| {last['location']} | {last['runs']} | {last['converged']['S']} | {last['converged']['R']} "
-            f"| {each} | {wall:.2f} | {cpu:.2f} | {wall / first['wall']:.2f} | {cpu / first['cpu']:.2f} |"
+            f"| {last['curves']} | {each} | {wall:.2f} | {cpu:.2f} "
+            f"| {wall / first['wall']:.2f} | {cpu / first['cpu']:.2f} |"
         )
 
 

@@ -22,7 +22,7 @@ use std::time::Instant;
 use ilqg_rs::batch::Batch;
 use ilqg_rs::controller::LinearGaussian;
 use ilqg_rs::eta::pd_boundary;
-use ilqg_rs::learner::{Config, Learner, Score, StepRule, SEARCH_FACTORS};
+use ilqg_rs::learner::{Config, Learner};
 use ilqg_rs::lqr::{backward, backward_with, KlTerms};
 use ilqg_rs::regression::{fit, fit_dynamics_step, fit_quadratic, CostModel, Ridge};
 use ilqg_rs::{kl_divergence, solve_eta, LocalModel};
@@ -181,27 +181,8 @@ fn backward_pass(horizon: usize, repeat: usize) {
 
 fn line_search(horizon: usize, repeat: usize) {
     let inputs = make_inputs(horizon, 2000 + horizon as u64);
-    let config = Config {
-        x0: inputs.x0.clone(),
-        u0: inputs.x0.clone(),
-        horizon,
-        n_samples: N,
-        cov_ini: 1.0,
-        epsilon_ini: 1e4,
-        step_rule: StepRule::LineSearch,
-        cost_model: CostModel::State,
-        ridge: 1e-6,
-        psd: true,
-        margin: 0.0,
-        search_factors: SEARCH_FACTORS.to_vec(),
-        search_grow: 4.0,
-        score: Score::Final,
-        task: None,
-        bounds: None,
-        bound_margin: 1.0,
-        envelope: None,
-        seed: 0,
-    };
+    // The method's defaults ("state" model, line search), at this horizon and batch size.
+    let config = Config { horizon, n_samples: N, ..Config::new(inputs.x0.clone(), CostModel::State) };
     let learner = Learner::new(config).expect("learner");
     let batch = inputs.batch();
     for epsilon in [1e4, 10.0] {

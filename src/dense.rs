@@ -87,33 +87,28 @@ const BLOCK: usize = 16;
 /// in the order of `inner`, starting from 0.
 #[inline(always)]
 pub(crate) fn gemm(rows: usize, inner: usize, cols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
-    let (a, b, out) = (&a[..rows * inner], &b[..inner * cols], &mut out[..rows * cols]);
-    for start in (0..rows).step_by(BLOCK) {
-        let height = BLOCK.min(rows - start);
-        for j in 0..cols {
-            let mut acc = [0.0f64; BLOCK];
-            for k in 0..inner {
-                let factor = b[k + j * inner];
-                let a_col = &a[k * rows + start..k * rows + start + height];
-                for (s, v) in acc[..height].iter_mut().zip(a_col) {
-                    *s += v * factor;
-                }
-            }
-            out[j * rows + start..j * rows + start + height].copy_from_slice(&acc[..height]);
-        }
-    }
+    let b = &b[..inner * cols];
+    product(rows, inner, cols, a, |k, j| b[k + j * inner], out);
 }
 
 /// `out = a b'`: `a (rows, inner)`, `b (cols, inner)`, `out (rows, cols)`; summed as [`gemm`].
 #[inline(always)]
 pub(crate) fn gemm_nt(rows: usize, inner: usize, cols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
-    let (a, b, out) = (&a[..rows * inner], &b[..cols * inner], &mut out[..rows * cols]);
+    let b = &b[..cols * inner];
+    product(rows, inner, cols, a, |k, j| b[j + k * cols], out);
+}
+
+/// `out[i, j] = sum_k a[i, k] factor(k, j)`, summed in the order of `k` from 0, each output
+/// column accumulated in registers [`BLOCK`] rows at a time.
+#[inline(always)]
+fn product(rows: usize, inner: usize, cols: usize, a: &[f64], factor: impl Fn(usize, usize) -> f64, out: &mut [f64]) {
+    let (a, out) = (&a[..rows * inner], &mut out[..rows * cols]);
     for start in (0..rows).step_by(BLOCK) {
         let height = BLOCK.min(rows - start);
         for j in 0..cols {
             let mut acc = [0.0f64; BLOCK];
             for k in 0..inner {
-                let factor = b[j + k * cols];
+                let factor = factor(k, j);
                 let a_col = &a[k * rows + start..k * rows + start + height];
                 for (s, v) in acc[..height].iter_mut().zip(a_col) {
                     *s += v * factor;

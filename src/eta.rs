@@ -8,6 +8,8 @@
 //! 3. otherwise bracket between that boundary and `ETA_MAX` with geometric means until
 //!    `|KL - epsilon| <= 0.1 epsilon`.
 
+use std::borrow::Cow;
+
 use crate::controller::LinearGaussian;
 use crate::error::{shape_error, CoreError, Result};
 use crate::kl::{kl_in, KlWorkspace};
@@ -50,7 +52,7 @@ enum Outcome {
 /// run into two reused sets of arrays (the last success survives a failing pass), and a
 /// controller is assembled only for the `eta` returned.
 pub struct EtaSearch<'a> {
-    model: &'a LocalModel,
+    model: Cow<'a, LocalModel>,
     prev: &'a LinearGaussian,
     kl_terms: &'a [KlTerms],
     passes: [Pass; 2],
@@ -69,6 +71,18 @@ impl<'a> EtaSearch<'a> {
     /// # Errors
     /// `Shape` when `prev` or `kl_terms` do not match the model.
     pub fn new(model: &'a LocalModel, prev: &'a LinearGaussian, kl_terms: &'a [KlTerms]) -> Result<Self> {
+        Self::with_model(Cow::Borrowed(model), prev, kl_terms)
+    }
+
+    /// [`EtaSearch::new`] on a model of its own.
+    ///
+    /// # Errors
+    /// As [`EtaSearch::new`].
+    pub fn owning(model: LocalModel, prev: &'a LinearGaussian, kl_terms: &'a [KlTerms]) -> Result<Self> {
+        Self::with_model(Cow::Owned(model), prev, kl_terms)
+    }
+
+    fn with_model(model: Cow<'a, LocalModel>, prev: &'a LinearGaussian, kl_terms: &'a [KlTerms]) -> Result<Self> {
         model.check_controller("prev", prev)?;
         let nm = model.state_dim() + model.action_dim();
         let sizes_match =
@@ -80,21 +94,23 @@ impl<'a> EtaSearch<'a> {
                 format!("{} steps of other sizes", kl_terms.len()),
             ));
         }
+        let passes = [Pass::for_model(&model), Pass::for_model(&model)];
+        let kl_workspace = KlWorkspace::new(&model);
         Ok(Self {
             model,
             prev,
             kl_terms,
-            passes: [Pass::for_model(model), Pass::for_model(model)],
+            passes,
             pass_eta: [None, None],
             latest: 0,
             tried: Vec::new(),
             boundary: None,
-            kl_workspace: KlWorkspace::new(model),
+            kl_workspace,
         })
     }
 
-    pub fn model(&self) -> &'a LocalModel {
-        self.model
+    pub fn model(&self) -> &LocalModel {
+        &self.model
     }
     pub fn prev(&self) -> &'a LinearGaussian {
         self.prev
@@ -111,7 +127,7 @@ impl<'a> EtaSearch<'a> {
     fn run(&mut self, eta: f64) -> Result<()> {
         let slot = 1 - self.latest;
         self.pass_eta[slot] = None;
-        self.passes[slot].run(self.model, OldTerms::Terms(self.kl_terms), eta)?;
+        self.passes[slot].run(&self.model, OldTerms::Terms(self.kl_terms), eta)?;
         self.pass_eta[slot] = Some(eta);
         self.latest = slot;
         Ok(())
@@ -161,9 +177,8 @@ impl<'a> EtaSearch<'a> {
         if let Some(Outcome::Pd(Some(kl))) = self.outcome(eta) {
             return Ok(*kl);
         }
-        let (model, prev) = (self.model, self.prev);
         let slot = self.slot_at(eta)?;
-        let kl = kl_in(&mut self.kl_workspace, &self.passes[slot], prev, model)?;
+        let kl = kl_in(&mut self.kl_workspace, &self.passes[slot], self.prev, &self.model)?;
         match self.tried.iter_mut().find(|(e, _)| *e == eta) {
             Some((_, outcome)) => *outcome = Outcome::Pd(Some(kl)),
             None => self.tried.push((eta, Outcome::Pd(Some(kl)))),

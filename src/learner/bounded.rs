@@ -14,16 +14,34 @@ use crate::eta::{EtaSearch, Solution};
 use crate::kl::kl_divergence;
 use crate::model::LocalModel;
 
+/// The eta searches of one step from one model and old controller: the free one, and one per
+/// set of penalties met so far (in the order applied), each on its penalised model.
+pub(super) struct Searches<'a> {
+    pub free: EtaSearch<'a>,
+    penalised: Vec<(Penalties, EtaSearch<'a>)>,
+}
+
+/// Penalised mean commands `(t, i, bound)`: step `t`, joint `i`, pinned at `bound`.
+type Penalties = Vec<(usize, usize, f64)>;
+
+impl<'a> Searches<'a> {
+    pub fn new(free: EtaSearch<'a>) -> Self {
+        Self { free, penalised: Vec::new() }
+    }
+}
+
 /// An active set of stiff quadratic penalties pins the joints that the free step drives out of
 /// their box (so the other joints re-optimise with them held), re-solved up to three times; a
-/// last small excess is removed by shifting `k_t`, and the KL is that of the result. `search`
-/// holds the model and the old controller (and what earlier bounds on them computed).
+/// last small excess is removed by shifting `k_t`, and the KL is that of the result.
+/// `searches` holds the model and the old controller, and what earlier bounds on them
+/// computed.
 ///
 /// # Errors
 /// From the eta search.
-pub(super) fn solve_within_bounds(config: &Config, search: &mut EtaSearch, epsilon: f64) -> Result<Solution> {
-    let free = search.solve(epsilon)?;
-    let (model, prev) = (search.model(), search.prev());
+pub(super) fn solve_within_bounds(config: &Config, searches: &mut Searches, epsilon: f64) -> Result<Solution> {
+    let free = searches.free.solve(epsilon)?;
+    let Searches { free: search, penalised: known } = searches;
+    let (model, prev, kl_terms) = (search.model(), search.prev(), search.kl_terms());
     if config.bounds.is_none() && config.envelope.is_none() {
         return Ok(free);
     }
@@ -32,6 +50,7 @@ pub(super) fn solve_within_bounds(config: &Config, search: &mut EtaSearch, epsil
     let scale = model.cost_zz.iter().map(|c| c.amax()).fold(model.final_xx.amax(), f64::max).max(1e-12);
     let stiffness = 1e4 * scale;
     let mut penalised = model.clone();
+    let mut applied = Vec::new();
     let mut sol = free.clone();
     let mut pinned = false;
     for _ in 0..3 {
@@ -39,11 +58,20 @@ pub(super) fn solve_within_bounds(config: &Config, search: &mut EtaSearch, epsil
         if violations.is_empty() {
             break;
         }
-        for (t, i, bound) in violations {
+        for &(t, i, bound) in &violations {
             penalised.cost_zz[t][(n + i, n + i)] += stiffness;
             penalised.cost_z[t][n + i] -= stiffness * bound;
         }
-        sol = EtaSearch::new(&penalised, prev, search.kl_terms())?.solve(epsilon)?;
+        // The same penalties give the same model: its search (and what it knows) serves again.
+        applied.extend(violations);
+        let index = match known.iter().position(|(key, _)| *key == applied) {
+            Some(index) => index,
+            None => {
+                known.push((applied.clone(), EtaSearch::owning(penalised.clone(), prev, kl_terms)?));
+                known.len() - 1
+            }
+        };
+        sol = known[index].1.solve(epsilon)?;
         pinned = true;
     }
     let mut controller = sol.controller;
@@ -87,7 +115,7 @@ fn command_box(config: &Config, x: &[f64]) -> Vec<(f64, f64)> {
 }
 
 /// `(t, i, bound)` for every mean command along the model's mean trajectory outside its box.
-fn violations(config: &Config, model: &LocalModel, controller: &LinearGaussian) -> Vec<(usize, usize, f64)> {
+fn violations(config: &Config, model: &LocalModel, controller: &LinearGaussian) -> Penalties {
     let mut found = Vec::new();
     follow_mean(model, controller, |t, x, u| {
         for (i, (ui, (lo, hi))) in u.iter().zip(command_box(config, x)).enumerate() {

@@ -43,7 +43,7 @@ mod bounded;
 pub mod config;
 mod task;
 
-use bounded::solve_within_bounds;
+use bounded::{solve_within_bounds, Searches};
 pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
 pub use task::Reference;
 
@@ -264,7 +264,8 @@ impl Learner {
     /// The KL-bounded step from the current controller on `model` at the current epsilon.
     fn step_from(&self, model: &LocalModel) -> Result<Solution> {
         let kl_terms = KlTerms::of(&self.controller);
-        solve_within_bounds(&self.config, &mut EtaSearch::new(model, &self.controller, &kl_terms)?, self.epsilon)
+        let search = EtaSearch::new(model, &self.controller, &kl_terms)?;
+        solve_within_bounds(&self.config, &mut Searches::new(search), self.epsilon)
     }
 
     fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
@@ -274,8 +275,8 @@ impl Learner {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
             let epsilon = 0.5 * self.epsilon.min(acc.step_kl);
             let kl_terms = KlTerms::of(&acc.sampler);
-            let sol =
-                solve_within_bounds(&self.config, &mut EtaSearch::new(&acc.model, &acc.sampler, &kl_terms)?, epsilon)?;
+            let search = EtaSearch::new(&acc.model, &acc.sampler, &kl_terms)?;
+            let sol = solve_within_bounds(&self.config, &mut Searches::new(search), epsilon)?;
             let message = format!(
                 "rejected: batch cost {batch_cost:.6e} > accepted {:.6e}; epsilon {epsilon_before:.3e} -> {epsilon:.3e}",
                 acc.batch_cost
@@ -329,9 +330,9 @@ impl Learner {
         let mut first_error = None;
         // One model and one old controller for every candidate: their searches share their work.
         let kl_terms = KlTerms::of(&self.controller);
-        let mut search = EtaSearch::new(&fitted.model, &self.controller, &kl_terms)?;
+        let mut searches = Searches::new(EtaSearch::new(&fitted.model, &self.controller, &kl_terms)?);
         for epsilon in epsilons {
-            match solve_within_bounds(&self.config, &mut search, epsilon) {
+            match solve_within_bounds(&self.config, &mut searches, epsilon) {
                 // Where the bound is inactive several epsilons give the same controller.
                 Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
                 Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
