@@ -190,6 +190,7 @@ pub(crate) fn row_dots(len: usize, count: usize, a: &[f64], stride: usize, x: &[
     }
 }
 
+/// `a . b` in nalgebra's order (its `dot` on dynamic vectors): eight partial sums over the
 /// blocks of 8, added pairwise into the result, then the tail in order.
 #[inline(always)]
 pub(crate) fn dot8(a: &[f64], b: &[f64]) -> f64 {
@@ -277,6 +278,7 @@ pub(crate) fn gram_into(rows: usize, cols: usize, a: &[f64], out: &mut [f64]) {
     }
 }
 
+/// `out = a' b` `(acols, bcols)` for `a (rows, acols)`, `b (rows, bcols)`: each entry a
 /// [`dot8`] (nalgebra's `tr_mul`).
 pub(crate) fn tr_mul8_into(rows: usize, acols: usize, bcols: usize, a: &[f64], b: &[f64], out: &mut [f64]) {
     let (a, b, out) = (&a[..rows * acols], &b[..rows * bcols], &mut out[..acols * bcols]);
@@ -336,10 +338,22 @@ fn forward_substitute(m: usize, l: &[f64], x: &mut [f64]) {
 /// `b (m, cols)`; the back substitution sums with [`dot`].
 #[inline(always)]
 pub(crate) fn cholesky_solve(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
+    substitute(m, l, b, cols, dot);
+}
+
+/// [`cholesky_solve`] with the back substitution summed by [`dot8`]: nalgebra's
+/// `Cholesky::solve`, bit for bit.
+pub(crate) fn cholesky_solve8(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
+    substitute(m, l, b, cols, dot8);
+}
+
+/// `L y = b`, then `L' x = y` (row `i` of `L'` is column `i` of `L`) summed by `dot`, for each
+/// column of `b (m, cols)`.
+#[inline(always)]
+fn substitute(m: usize, l: &[f64], b: &mut [f64], cols: usize, dot: impl Fn(&[f64], &[f64]) -> f64) {
     let l = &l[..m * m];
     for x in b[..m * cols].chunks_exact_mut(m.max(1)) {
         forward_substitute(m, l, x);
-        // L' x = y: back substitution, row i of L' is column i of L.
         for i in (0..m).rev() {
             let s = dot(&l[i * m + i + 1..(i + 1) * m], &x[i + 1..m]);
             x[i] = (x[i] - s) / l[i + i * m];
@@ -379,18 +393,6 @@ pub(crate) fn cholesky_solve_rows(m: usize, l: &[f64], bt: &mut [f64], cols: usi
             for (x, s) in bt[row(i)].iter_mut().zip(&s) {
                 *x = (*x - s) / pivot;
             }
-        }
-    }
-}
-
-/// `Cholesky::solve`, bit for bit.
-pub(crate) fn cholesky_solve8(m: usize, l: &[f64], b: &mut [f64], cols: usize) {
-    let l = &l[..m * m];
-    for x in b[..m * cols].chunks_exact_mut(m.max(1)) {
-        forward_substitute(m, l, x);
-        for i in (0..m).rev() {
-            let s = dot8(&l[i * m + i + 1..(i + 1) * m], &x[i + 1..m]);
-            x[i] = (x[i] - s) / l[i + i * m];
         }
     }
 }
