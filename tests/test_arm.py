@@ -619,8 +619,12 @@ def test_survivable_faults(faults):
     reference_env, faulty_env = physics_env(), physics_env()
     with fake(reference_env) as server:
         reference = run_steps(server)
+    # Only the race loses commands: there the client must send them again, quickly. With the
+    # other faults every command is answered, so the default (0.5 s) keeps a slow reply on a
+    # loaded machine from being asked for twice.
+    resend = {"resend_after": 0.02} if "race" in faults else {}
     with fake(faulty_env, **faults) as server:
-        observed = run_steps(server, resend_after=0.02)
+        observed = run_steps(server, **resend)
     for a, b in zip(reference, observed, strict=True):
         np.testing.assert_array_equal(a, b)
     reference_env.close()

@@ -122,8 +122,8 @@ class KstArm:
             ``move_margin`` times its predicted duration (:meth:`predicted_move_time`), plus
             ``move_slack`` seconds (for acceleration, settling and the link).
         resend_after: seconds after which a command of the server's main thread
-            (``jRelVel``, ``TFtrans``, ``doPTPinJS``, ``Eef_pos``) that got no reply is sent
-            again, until ``reply_timeout``: the server loses a command that arrives while it
+            (``jRelVel``, ``TFtrans``, ``doPTPinJS``, ``Eef_pos``) that got no reply (not a
+            byte of one) is sent again, until ``reply_timeout``: the server loses a command that arrives while it
             clears the previous one. Sending it again is safe there (the server holds one
             command at a time, and clears a copy that arrives while it still works on the
             first). None: never.
@@ -514,6 +514,9 @@ class KstArm:
                     raise self._fail(
                         ArmTimeout(f"{context}: no reply within {timeout:g} s; {kst.RESTART_ADVICE}")
                     ) from None
+            _, reader = self._require_link()
+            if reader.pending:
+                continue  # a reply is arriving: the command was not lost, sending it again would be answered twice
             self._send(line)
             self.resends += 1
 
