@@ -125,12 +125,23 @@ def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
     return arr
 
 
-def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) about the unit ``axis`` (3,) by ``angle`` (...) radians."""
+_EYE3 = np.eye(3)
+
+
+def _cross_matrices(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cross-product matrix ``W`` of the unit ``axis`` (3,) and ``W @ W``, for
+    :func:`_rotation` (computed once per joint)."""
     wx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return wx, wx @ wx
+
+
+def _rotation(cross: tuple[np.ndarray, np.ndarray], angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) about an axis (its :func:`_cross_matrices`) by ``angle``
+    (...) radians: Rodrigues' ``I + sin W + (1 - cos) W^2``."""
+    wx, wx2 = cross
     s = np.sin(angle)[..., None, None]
     c = np.cos(angle)[..., None, None]
-    return np.eye(3) + s * wx + (1.0 - c) * (wx @ wx)
+    return _EYE3 + s * wx + (1.0 - c) * wx2
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
@@ -157,7 +168,7 @@ class _Chain:
         first = next((i for i, b in enumerate(path) if any(int(model.jnt_bodyid[j]) == b for j in joint_ids)), None)
         if first is None:
             raise ValueError("joint_names: none of the joints is on the path to the site")
-        # ops: ("fixed", pos, rot) or ("hinge", index into q, anchor, axis, qpos0)
+        # ops: ("fixed", pos, rot) or ("hinge", index into q, anchor, the axis's cross matrices, qpos0)
         self._ops: list = []
         found = set()
         for b in path[first:]:
@@ -173,7 +184,7 @@ class _Chain:
                         "hinge",
                         index_of[j],
                         model.jnt_pos[j].copy(),
-                        model.jnt_axis[j].copy(),
+                        _cross_matrices(model.jnt_axis[j].copy()),
                         float(model.qpos0[model.jnt_qposadr[j]]),
                     )
                 )
@@ -197,9 +208,9 @@ class _Chain:
                 pos = pos + rot @ offset
                 rot = rot @ fixed_rot
             else:
-                _, i, anchor, axis, q0 = op
+                _, i, anchor, cross, q0 = op
                 anchor_world = pos + rot @ anchor
-                rot = rot @ _rotation(axis, q[..., i] - q0)
+                rot = rot @ _rotation(cross, q[..., i] - q0)
                 pos = anchor_world - rot @ anchor
         return pos, rot
 
@@ -459,8 +470,12 @@ class IiwaPositioning:
 
     def tool_points_batch(self, states) -> np.ndarray:
         """Tool points (..., P, 3) mm in the base frame for ``states`` (..., n) degrees."""
-        pos, rot = self.flange_pose(_finite_array("states", states, (..., self.state_dim)))
-        return pos[..., None, :] + np.einsum("...ij,pj->...pi", rot, self.tool_offsets)
+        return self._points(_finite_array("states", states, (..., self.state_dim)))
+
+    def _points(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`tool_points_batch` of checked ``states`` (the simulation's own)."""
+        pos, rot = self._chain.pose(np.radians(states))
+        return 1000.0 * pos[..., None, :] + np.einsum("...ij,pj->...pi", rot, self.tool_offsets)
 
     def flange_pose(self, q_deg):
         """Flange pose for joint angles ``q_deg`` (..., n) degrees.
@@ -527,7 +542,7 @@ class IiwaPositioning:
                     self._state = parts[-1][3][0]
             back = np.zeros(batch)
         true, states, actions = (np.concatenate([part[k] for part in parts]) for k in range(3))
-        true_points = self.tool_points_batch(true)
+        true_points = self._points(true)
         points = self._noise.points(true_points)
         durations = back + self.move_duration(true[:, :-1], actions).sum(axis=1)
         self.motion_time += float(durations.sum())
@@ -611,7 +626,7 @@ class IiwaPositioning:
         """The measured joints for the true ones, with the tool points measured there kept
         under them (the last few thousand states)."""
         measured = self._noise.joints(true)
-        self._measured[measured.tobytes()] = self._noise.points(self.tool_points_batch(true))
+        self._measured[measured.tobytes()] = self._noise.points(self._points(true))
         while len(self._measured) > 4096:
             self._measured.popitem(last=False)
         return measured.copy()
