@@ -6,7 +6,10 @@ iterations. For the scalar-cost model ("state") and the task-space model ("task"
 recommended Learner, then variants that change one setting. Prints a Markdown table:
 successes, median (worst) iterations and rollouts of the successful runs.
 
-Usage: ``python benchmarks/choices.py [--seeds 20]``
+A run stopped by an error of the step (``EtaSearchError``, ``NotPositiveDefinite``) counts as not
+reached.
+
+Usage: ``python benchmarks/choices.py [--seeds 20] [--cost-models state task] [--only NAME]``
 """
 
 from __future__ import annotations
@@ -28,9 +31,13 @@ STATE_VARIANTS = {
     "step rule 'paper'": {"step_rule": "paper"},
     "step rule 'gps'": {"step_rule": "gps"},
     "cost model 'state_action'": {"cost_model": "state_action"},
+    "sample reuse (strength 1, width 3°)": {"reuse": 1.0},
 }
 TASK_VARIANTS = {
-    "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, exploration reset at 100 mm, limits)": {},
+    "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, exploration reset at 100 mm, limits, reuse 1 at 3°)": {},
+    "no sample reuse": {"reuse": 0.0},
+    "sample reuse, width 1°": {"reuse_width": 1.0},
+    "sample reuse, strength 2": {"reuse": 2.0},
     "N = 8": {"n_samples": 8},
     "N = 10": {"n_samples": 10},
     "N = 20": {"n_samples": 20},
@@ -53,27 +60,40 @@ def measure(cost_model: str, options: dict, seeds: int) -> list[str]:
         if cost_model == "task":
             options["targets"] = env.target_points
         results = []
+        errors = 0
         for seed in range(seeds):
             learner = ilqg_rs.Learner(env.x0, cost_model=cost_model, seed=seed, **options)
-            results.append(ilqg_rs.learn(env, learner, progress=False, bounds_from_env=bounds_from_env))
+            try:
+                results.append(ilqg_rs.learn(env, learner, progress=False, bounds_from_env=bounds_from_env))
+            except (ilqg_rs.EtaSearchError, ilqg_rs.NotPositiveDefinite):
+                errors += 1  # the step could not be solved: a failed run
         ok = [h for h in results if h.converged]
+        failed = f" ({errors} stopped by an error)" if errors else ""
         its = [h.iterations for h in ok]
         ros = [h.rollouts for h in ok]
         if ok:
-            cells.append(f"{len(ok)}/{seeds} | {np.median(its):g} ({max(its)}) | {np.median(ros):g} ({max(ros)})")
+            cells.append(
+                f"{len(ok)}/{seeds}{failed} | {np.median(its):g} ({max(its)}) | {np.median(ros):g} ({max(ros)})"
+            )
         else:
-            cells.append(f"0/{seeds} | - | -")
+            cells.append(f"0/{seeds}{failed} | - | -")
     return cells
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--cost-models", nargs="+", default=["state", "task"], choices=["state", "task"])
+    parser.add_argument("--only", default="", help="only the variants whose name contains this")
     args = parser.parse_args()
     print("| model | variant | S reached | S iterations | S rollouts | R reached | R iterations | R rollouts |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for cost_model, variants in (("state", STATE_VARIANTS), ("task", TASK_VARIANTS)):
+        if cost_model not in args.cost_models:
+            continue
         for name, options in variants.items():
+            if args.only not in name:
+                continue
             s_cell, r_cell = measure(cost_model, options, args.seeds)
             print(f"| {cost_model} | {name} | {s_cell} | {r_cell} |", flush=True)
 

@@ -18,9 +18,10 @@ distance, the median confirmation rollouts per run, and the wall time.
 measurement when the environment declares exact measurements, else by repeated rollouts),
 ``always`` (repeated rollouts even on the exact simulation: what an environment that declares
 nothing pays), ``never`` (one measurement decides: the rule before confirmation existed).
+``--reuse`` sets the learner's sample-reuse strength (0: off; default: the learner's).
 
 Usage: ``python benchmarks/noise.py [--seeds 20] [--levels exact arm-like] [--modes kinematic
-physics] [--cost-models task state] [--situations S R] [--confirm auto] [--workers 2]``
+physics] [--cost-models task state] [--situations S R] [--confirm auto] [--reuse R] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -41,12 +42,13 @@ TOLERANCE = 0.1
 CONFIRM = {"auto": None, "always": True, "never": False}
 
 
-def run(level: str, situation: str, mode: str, cost_model: str, seed: int, confirm: str) -> dict:
+def run(level: str, situation: str, mode: str, cost_model: str, seed: int, confirm: str, reuse: float | None) -> dict:
     """One run; the learner sees the noisy environment, the verdict uses the exact one."""
     noisy = IiwaPositioning.situation(situation, mode=mode, noise=LEVELS[level], noise_seed=1000 + seed, n_threads=1)
     exact = IiwaPositioning.situation(situation, mode=mode, n_threads=1)
     try:
         options = {"targets": noisy.target_points} if cost_model == "task" else {}
+        options["reuse"] = reuse
         learner = ilqg_rs.Learner(noisy.x0, cost_model=cost_model, seed=seed, **options)
         history = ilqg_rs.learn(noisy, learner, tolerance=TOLERANCE, progress=False, confirm=CONFIRM[confirm])
         zeros = np.zeros((1, learner.horizon, learner.action_dim))
@@ -74,10 +76,12 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["kinematic", "physics"])
     parser.add_argument("--cost-models", nargs="+", default=["task", "state"])
     parser.add_argument("--confirm", default="auto", choices=list(CONFIRM))
+    parser.add_argument("--reuse", type=float, default=None, help="sample-reuse strength (0: off)")
     parser.add_argument("--workers", type=int, default=2, help="processes running seeds in parallel")
     args = parser.parse_args()
     print(
-        f"Tolerance {TOLERANCE} mm, {args.seeds} seeds, at most 16 iterations, confirm={args.confirm}; "
+        f"Tolerance {TOLERANCE} mm, {args.seeds} seeds, at most 16 iterations, confirm={args.confirm}, "
+        f"reuse={'default' if args.reuse is None else args.reuse}; "
         "verdicts on the true distance.\n"
     )
     print(
@@ -92,7 +96,9 @@ def main() -> None:
                 for mode in args.modes:
                     for situation in args.situations:
                         start = time.perf_counter()
-                        jobs = [(level, situation, mode, cost_model, s, args.confirm) for s in range(args.seeds)]
+                        jobs = [
+                            (level, situation, mode, cost_model, s, args.confirm, args.reuse) for s in range(args.seeds)
+                        ]
                         results = list(pool.map(run, *zip(*jobs, strict=True)))
                         wall = time.perf_counter() - start
                         truly = sum(r["true"] < TOLERANCE for r in results)

@@ -113,10 +113,13 @@ fn update(horizon: usize, repeat: usize) {
     let (z, y) = (inputs.joint_rows(0), inputs.state_rows(1));
     let (x, c) = (inputs.state_rows(1), DVector::from_fn(N, |i, _| batch.cost(i, 1)));
     let rows = [
-        ("dynamics regression, one step", median_us(repeat, || drop(black_box(fit_dynamics_step(&z, &y, 1e-6, DIM))))),
+        (
+            "dynamics regression, one step",
+            median_us(repeat, || drop(black_box(fit_dynamics_step(&z, &y, 1e-6, DIM, z.nrows(), None)))),
+        ),
         (
             "state cost regression, one step",
-            median_us(repeat, || drop(black_box(fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true)))),
+            median_us(repeat, || drop(black_box(fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true, None)))),
         ),
         ("fit (all steps)", median_us(repeat, || drop(black_box(fit(&batch, CostModel::State, 1e-6, true))))),
         ("PD boundary", median_us(repeat, || drop(black_box(pd_boundary(&model, &inputs.prev))))),

@@ -139,8 +139,13 @@ pub fn fit(batch: &Batch, cost_model: CostModel, ridge: f64, psd: bool) -> Resul
     for t in 0..horizon {
         let quad = match cost_model {
             CostModel::State => {
-                let fitted =
-                    fit_quadratic(&state_matrix(batch, t + 1), &cost_column(batch, t + 1), Ridge::Fixed(ridge), psd)?;
+                let fitted = fit_quadratic(
+                    &state_matrix(batch, t + 1),
+                    &cost_column(batch, t + 1),
+                    Ridge::Fixed(ridge),
+                    psd,
+                    batch.weights,
+                )?;
                 let (h, b) = fitted.absolute();
                 if t + 1 == horizon {
                     final_xx = h;
@@ -152,7 +157,8 @@ pub fn fit(batch: &Batch, cost_model: CostModel, ridge: f64, psd: bool) -> Resul
                 fitted
             }
             CostModel::StateAction => {
-                let fitted = fit_quadratic(&joint_matrix(batch, t), &cost_column(batch, t + 1), Ridge::Gcv, psd)?;
+                let fitted =
+                    fit_quadratic(&joint_matrix(batch, t), &cost_column(batch, t + 1), Ridge::Gcv, psd, batch.weights)?;
                 let (h, b) = fitted.absolute();
                 cost_zz[t] = h;
                 cost_z[t] = b;
@@ -246,14 +252,14 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
     for t in 1..=horizon {
         let x = state_matrix(batch, t);
         let y = DMatrix::from_fn(samples, width, |i, j| task.points[(i * (horizon + 1) + t) * width + j]);
-        let (jac, offset, residual_cov) = fit_dynamics_step(&x, &y, ridge, 0)?;
+        let (jac, offset, residual_cov) = fit_dynamics_step(&x, &y, ridge, 0, samples, batch.weights)?;
         let (x_ref, y_ref) = match task.reference {
             Some((rs, rp)) => (
                 DVector::from_column_slice(&rs[t * n..(t + 1) * n]),
                 DVector::from_column_slice(&rp[t * width..(t + 1) * width]),
             ),
             None => {
-                let mean = features_mean(&x);
+                let (mean, _) = centre_weighted(&x, batch.weights);
                 let y_mean = &jac * &mean + &offset;
                 (mean, y_mean)
             }
@@ -272,16 +278,15 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
             costs.cost_zz[t].view_mut((0, 0), (n, n)).copy_from(&hessian);
             costs.cost_z[t].rows_mut(0, n).copy_from(&linear);
         }
-        // Fit quality of the position regression: R² over all coordinates.
-        let (_, yc) = centre(&y);
+        // Fit quality of the position regression: R² over all coordinates (weighted sums).
+        let (_, yc) = centre_weighted(&y, batch.weights);
         let ss_tot = yc.norm_squared();
         let ss_res = residual_cov.trace() * samples as f64;
         cost_r2.push(if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 1.0 });
         cost_rmse.push((ss_res / (samples * n_points) as f64).sqrt());
         // Dropped columns have zero coefficients; the intercept is one more parameter.
         let parameters = 1 + (0..n).filter(|&j| jac.column(j).iter().any(|v| *v != 0.0)).count();
-        let dof = samples.saturating_sub(parameters).max(1);
-        point_noise.push((ss_res / (dof * width) as f64).sqrt());
+        point_noise.push(noise_scale(batch, ss_res, parameters, width));
     }
     let mut fit = assemble(batch, ridge, costs, cost_r2, cost_rmse)?;
     check_result("fit", point_noise.iter().copied())?;
@@ -329,17 +334,22 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
     let mut dyn_cov = Vec::with_capacity(horizon);
     let mut state_noise = Vec::with_capacity(horizon);
     for t in 0..horizon {
-        let (f_mat, f_vec, cov) =
-            fit_dynamics_step(&joint_matrix(batch, t), &state_matrix(batch, t + 1), ridge, batch.state_dim)?;
+        let (f_mat, f_vec, cov) = fit_dynamics_step(
+            &joint_matrix(batch, t),
+            &state_matrix(batch, t + 1),
+            ridge,
+            batch.state_dim,
+            batch.fresh,
+            batch.weights,
+        )?;
         // Dropped columns have zero coefficients; the intercept is one more parameter.
         let parameters = 1 + (0..f_mat.ncols()).filter(|&j| f_mat.column(j).iter().any(|v| *v != 0.0)).count();
-        let dof = batch.n_samples.saturating_sub(parameters).max(1);
-        state_noise.push((cov.trace() * batch.n_samples as f64 / (dof * batch.state_dim) as f64).sqrt());
+        state_noise.push(noise_scale(batch, cov.trace() * batch.n_samples as f64, parameters, batch.state_dim));
         dyn_matrix.push(f_mat);
         dyn_offset.push(f_vec);
         dyn_cov.push(cov);
     }
-    let (x0_mean, x0_cov) = mean_and_covariance(&state_matrix(batch, 0));
+    let (x0_mean, x0_cov) = mean_and_covariance(&state_matrix(batch, 0), batch.weights);
     let model = LocalModel {
         dyn_matrix,
         dyn_offset,
@@ -361,12 +371,17 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
 ///
 /// Columns of `Z` without variance (below `1e-12` of the largest, e.g. a fixed start state) are
 /// dropped: their coefficients are 0. The first `optional` columns (the state, when `Z = [x; u]`)
-/// are also dropped, least varying first, while the batch has too few samples to determine every
-/// kept column with one degree of freedom to spare: a start state that varies only by its
-/// measurement noise would otherwise take the place of the actions, which the controller
-/// chooses. The ridge is diagonal and relative, `ridge diag(Zc'Zc)`
+/// are also dropped, least varying first, while the first `determining` samples (the new ones,
+/// with sample reuse) are too few to determine every kept column with one degree of freedom to
+/// spare: a start state that varies only by its measurement noise would otherwise take the
+/// place of the actions, which the controller chooses, and reused samples from other starts
+/// (where the last rollout ended) would lend the start an influence it does not have. The ridge is diagonal and relative, `ridge diag(Zc'Zc)`
 /// (a ridge on standardised columns), so it means the same at 1 degree of exploration as at
 /// 1e-4 degree; an absolute ridge would shrink the model as the exploration shrinks.
+///
+/// `weights (N,)` make it weighted least squares (weighted means, rows scaled by `sqrt(w)`);
+/// the residual covariance is then the weighted one. The caller checks them
+/// ([`Batch::with_weights`]).
 ///
 /// # Errors
 /// `TooFewSamples` when the kept columns are collinear and `ridge = 0`; `Overflow` when the
@@ -376,20 +391,22 @@ pub fn fit_dynamics_step(
     y: &DMatrix<f64>,
     ridge: f64,
     optional: usize,
+    determining: usize,
+    weights: Option<&[f64]>,
 ) -> Result<(DMatrix<f64>, DVector<f64>, DMatrix<f64>)> {
     let samples = z.nrows();
-    let (z_mean, zc) = centre(z);
-    let (y_mean, yc) = centre(y);
+    let (z_mean, zc) = centre_weighted(z, weights);
+    let (y_mean, yc) = centre_weighted(y, weights);
     let mut gram = dense::gram(&zc);
     // An overflowing column would be dropped as if constant: refuse it instead.
     check_result("dynamics fit", gram.iter().chain(yc.iter()).copied())?;
     let largest = gram.diagonal().max();
     let mut kept: Vec<usize> = (0..z.ncols()).filter(|&j| largest > 0.0 && gram[(j, j)] > 1e-12 * largest).collect();
-    // Optional columns by increasing variance, dropped while `kept + intercept + 1 > samples`.
+    // Optional columns by increasing variance, dropped while `kept + intercept + 1 > determining`.
     let mut droppable: Vec<usize> = kept.iter().copied().filter(|&j| j < optional).collect();
     droppable.sort_by(|&a, &b| gram[(a, a)].total_cmp(&gram[(b, b)]));
     for j in droppable {
-        if kept.len() + 2 <= samples {
+        if kept.len() + 2 <= determining {
             break;
         }
         kept.retain(|&k| k != j);
@@ -441,16 +458,30 @@ fn cholesky_solve(gram: &DMatrix<f64>, rhs: &DMatrix<f64>) -> Option<DMatrix<f64
     Some(solution)
 }
 
-/// Fits `c ≈ c0 + g'(x - xbar) + 1/2 (x - xbar)' H (x - xbar)` to the rows of `x (N, d)`.
+/// Fits `c ≈ c0 + g'(x - xbar) + 1/2 (x - xbar)' H (x - xbar)` to the rows of `x (N, d)`,
+/// weighted by `weights (N,)` if given (weighted means and covariance, rows scaled by `sqrt(w)`
+/// with the weights scaled to mean 1, so that scaling them all changes nothing; the caller
+/// checks them, [`Batch::with_weights`]).
 ///
 /// # Errors
 /// `TooFewSamples` with a fixed ridge when `N < 1 + r + r(r+1)/2` (r varying directions).
-pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool) -> Result<QuadraticFit> {
+pub fn fit_quadratic(
+    x: &DMatrix<f64>,
+    c: &DVector<f64>,
+    ridge: Ridge,
+    psd: bool,
+    weights: Option<&[f64]>,
+) -> Result<QuadraticFit> {
     let samples = x.nrows();
     let d = x.ncols();
-    let (center, xc) = centre(x);
+    let (center, xc) = centre_weighted(x, weights);
     let whitening = whitening_matrix(&xc);
     let rank = whitening.nrows();
+    // Whitened coordinates of the samples themselves (the centred rows without their weights).
+    let xc = match weights {
+        None => xc,
+        Some(_) => DMatrix::from_fn(samples, d, |i, j| x[(i, j)] - center[j]),
+    };
     let w = dense::mul(&xc, &whitening.transpose());
     let n_features = rank + rank * (rank + 1) / 2;
     if matches!(ridge, Ridge::Fixed(_)) && samples < n_features + 1 {
@@ -461,9 +492,9 @@ pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool
         });
     }
     let features = quadratic_features(&w);
-    let (_, phi) = centre(&features);
-    let c_mean = c.mean();
-    let cc = c.map(|v| v - c_mean);
+    let (features_mean, phi) = centre_weighted(&features, weights);
+    let (c_mean, cc) = centre_weighted(&DMatrix::from_column_slice(samples, 1, c.as_slice()), weights);
+    let (c_mean, cc) = (c_mean[0], DVector::from_column_slice(cc.as_slice()));
 
     let (beta, used_ridge) = match ridge {
         Ridge::Fixed(lambda) => (ridge_solve(&phi, &cc, lambda), lambda),
@@ -504,7 +535,7 @@ pub fn fit_quadratic(x: &DMatrix<f64>, c: &DVector<f64>, ridge: Ridge, psd: bool
     if psd {
         hessian = project_psd(hessian);
     }
-    let intercept = c_mean - features_mean(&features).dot(&beta);
+    let intercept = c_mean - features_mean.dot(&beta);
     Ok(QuadraticFit { hessian, gradient, center, intercept, r2, rmse, ridge: used_ridge, rank })
 }
 
@@ -638,8 +669,48 @@ fn centre(x: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
     (mean, centred)
 }
 
-fn mean_and_covariance(x: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
-    let (mean, xc) = centre(x);
+/// The weights scaled to mean 1, square-rooted (the row scales of a weighted least squares).
+fn root_weights(weights: Option<&[f64]>) -> Option<Vec<f64>> {
+    weights.map(|w| {
+        let mean = w.iter().sum::<f64>() / w.len() as f64;
+        w.iter().map(|v| (v / mean).sqrt()).collect()
+    })
+}
+
+/// [`centre`] with weights: weighted column means, and the centred rows scaled by `sqrt(w)`
+/// with the weights scaled to mean 1, so that `X'X / N` is the weighted covariance.
+fn centre_weighted(x: &DMatrix<f64>, weights: Option<&[f64]>) -> (DVector<f64>, DMatrix<f64>) {
+    let Some(roots) = root_weights(weights) else {
+        return centre(x);
+    };
+    let rows = x.nrows();
+    let mean = DVector::from_fn(x.ncols(), |j, _| {
+        (0..rows).map(|i| roots[i] * roots[i] * x[(i, j)]).sum::<f64>() / rows as f64
+    });
+    let centred = DMatrix::from_fn(rows, x.ncols(), |i, j| roots[i] * (x[(i, j)] - mean[j]));
+    (mean, centred)
+}
+
+/// The noise standard deviation per coordinate from a residual sum of squares `ss_res` over
+/// `width` coordinates, the degrees of freedom counted (`N - parameters`, with weights Kish's
+/// effective `N`; at least 1).
+fn noise_scale(batch: &Batch, ss_res: f64, parameters: usize, width: usize) -> f64 {
+    match batch.weights {
+        None => {
+            let dof = batch.n_samples.saturating_sub(parameters).max(1);
+            (ss_res / (dof * width) as f64).sqrt()
+        }
+        Some(_) => {
+            let effective = batch.effective_samples();
+            let dof = (effective - parameters as f64).max(1.0);
+            // ss_res sums N rows of weights scaled to mean 1: per effective sample, x N_eff / N.
+            (ss_res * effective / batch.n_samples as f64 / (dof * width as f64)).sqrt()
+        }
+    }
+}
+
+fn mean_and_covariance(x: &DMatrix<f64>, weights: Option<&[f64]>) -> (DVector<f64>, DMatrix<f64>) {
+    let (mean, xc) = centre_weighted(x, weights);
     let cov = dense::gram(&xc) / x.nrows() as f64;
     (mean, cov)
 }
@@ -686,7 +757,7 @@ mod tests {
         let f_true = gaussian_matrix(&mut rng, n, n + m, 1.0);
         let offset = DVector::from_vec(vec![1.0, -2.0, 0.5]);
         let y = DMatrix::from_fn(samples, n, |i, j| (f_true.row(j) * z.row(i).transpose())[0] + offset[j]);
-        let (f_mat, f_vec, cov) = fit_dynamics_step(&z, &y, 0.0, 0).unwrap();
+        let (f_mat, f_vec, cov) = fit_dynamics_step(&z, &y, 0.0, 0, z.nrows(), None).unwrap();
         assert!((&f_mat - &f_true).amax() < 1e-10);
         assert!((&f_vec - &offset).amax() < 1e-10);
         assert!(cov.amax() < 1e-18);
@@ -698,7 +769,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         let z = gaussian_matrix(&mut rng, 8, 2, 1e-4);
         let y = DMatrix::from_fn(8, 1, |i, _| 2.0 * z[(i, 0)] - z[(i, 1)]);
-        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 0).unwrap();
+        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 0, z.nrows(), None).unwrap();
         assert!((f_mat[(0, 0)] - 2.0).abs() < 1e-4 && (f_mat[(0, 1)] + 1.0).abs() < 1e-4, "{f_mat}");
     }
 
@@ -711,15 +782,15 @@ mod tests {
         let u = gaussian_matrix(&mut rng, 9, 3, 1.0);
         let z = DMatrix::from_fn(9, 6, |i, j| if j < 3 { x0[(i, j)] } else { u[(i, j - 3)] });
         let y = &u * 2.0;
-        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 3).unwrap();
+        let (f_mat, _, _) = fit_dynamics_step(&z, &y, 1e-6, 3, z.nrows(), None).unwrap();
         assert!((f_mat.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() < 1e-4, "{f_mat}");
         // 5 samples: only u and the intercept (4 parameters) can be determined with one to spare.
         let (z5, y5) = (z.rows(0, 5).into_owned(), y.rows(0, 5).into_owned());
-        let (f_mat, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 3).unwrap();
+        let (f_mat, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 3, z5.nrows(), None).unwrap();
         assert_eq!(f_mat.columns(0, 3).amax(), 0.0, "{f_mat}");
         assert!((f_mat.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() < 1e-4, "{f_mat}");
         // Without optional columns the same 5 samples give a ridge-shrunk, wrong u part.
-        let (f_all, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 0).unwrap();
+        let (f_all, _, _) = fit_dynamics_step(&z5, &y5, 1e-6, 0, z5.nrows(), None).unwrap();
         assert!((f_all.columns(3, 3) - DMatrix::identity(3, 3) * 2.0).amax() > 1e-3, "{f_all}");
     }
 
@@ -736,7 +807,7 @@ mod tests {
             let xi = x.row(i).columns(0, 3).transpose();
             4.0 + g3.dot(&xi) + 0.5 * (xi.transpose() * &h3 * &xi)[0]
         });
-        let fit = fit_quadratic(&x, &c, Ridge::Fixed(0.0), false).unwrap();
+        let fit = fit_quadratic(&x, &c, Ridge::Fixed(0.0), false, None).unwrap();
         assert_eq!(fit.rank, 3);
         assert!(fit.r2 > 1.0 - 1e-12);
         let (h, b) = fit.absolute();
@@ -744,7 +815,7 @@ mod tests {
         assert!((b.rows(0, 3) - &g3).amax() < 1e-7);
         assert!(h.row(3).amax() < 1e-12 && h.column(3).amax() < 1e-12);
         // The projected Hessian is PSD and closest in Frobenius norm.
-        let projected = fit_quadratic(&x, &c, Ridge::Fixed(0.0), true).unwrap().hessian;
+        let projected = fit_quadratic(&x, &c, Ridge::Fixed(0.0), true, None).unwrap().hessian;
         assert!(SymmetricEigen::new(projected).eigenvalues.min() > -1e-10);
     }
 
@@ -754,7 +825,7 @@ mod tests {
         let (samples, d) = (60, 3);
         let x = gaussian_matrix(&mut rng, samples, d, 1.0);
         let c = DVector::from_fn(samples, |i, _| x[(i, 0)] * x[(i, 1)] + 2.0 * x[(i, 2)] - 1.0);
-        let fit = fit_quadratic(&x, &c, Ridge::Gcv, false).unwrap();
+        let fit = fit_quadratic(&x, &c, Ridge::Gcv, false, None).unwrap();
         assert!(fit.r2 > 1.0 - 1e-6, "r2 {}", fit.r2);
         assert!((fit.hessian[(0, 1)] - 1.0).abs() < 1e-3);
     }
@@ -764,6 +835,65 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(4);
         let x = gaussian_matrix(&mut rng, 20, 7, 1.0);
         let c = DVector::from_fn(20, |i, _| x[(i, 0)]);
-        assert!(matches!(fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true), Err(CoreError::TooFewSamples { .. })));
+        assert!(matches!(fit_quadratic(&x, &c, Ridge::Fixed(1e-6), true, None), Err(CoreError::TooFewSamples { .. })));
+    }
+
+    /// Rows of `x` repeated `counts[i]` times: an integer weight is that many copies of a sample.
+    fn repeated(x: &DMatrix<f64>, counts: &[usize]) -> DMatrix<f64> {
+        let rows: Vec<usize> = counts.iter().enumerate().flat_map(|(i, &c)| std::iter::repeat_n(i, c)).collect();
+        DMatrix::from_fn(rows.len(), x.ncols(), |r, j| x[(rows[r], j)])
+    }
+
+    #[test]
+    fn weighted_dynamics_fit_is_the_fit_on_repeated_samples() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let (samples, n, m) = (12, 3, 2);
+        let z = gaussian_matrix(&mut rng, samples, n + m, 1.0);
+        // Noisy and nonlinear, so that the weights change the answer.
+        let y = DMatrix::from_fn(samples, n, |i, j| z[(i, j)] * z[(i, 4)] + z[(i, 0)].powi(2) - 0.3 * j as f64);
+        let counts = [1, 2, 3, 1, 1, 4, 2, 1, 1, 3, 1, 2];
+        let weights: Vec<f64> = counts.iter().map(|&c| c as f64).collect();
+        for (ridge, optional) in [(0.0, 0), (1e-3, 0), (1e-6, n)] {
+            let (f_w, v_w, cov_w) = fit_dynamics_step(&z, &y, ridge, optional, samples, Some(&weights)).unwrap();
+            let (f_r, v_r, cov_r) =
+                fit_dynamics_step(&repeated(&z, &counts), &repeated(&y, &counts), ridge, optional, samples, None)
+                    .unwrap();
+            assert!((&f_w - &f_r).amax() < 1e-10, "ridge {ridge}");
+            assert!((&v_w - &v_r).amax() < 1e-10);
+            assert!((&cov_w - &cov_r).amax() < 1e-10);
+            let (f_1, _, _) = fit_dynamics_step(&z, &y, ridge, optional, samples, Some(&[1.0; 12])).unwrap();
+            let (f_u, _, _) = fit_dynamics_step(&z, &y, ridge, optional, samples, None).unwrap();
+            assert!((&f_1 - &f_u).amax() < 1e-12);
+        }
+        // Scaling every weight changes nothing.
+        let scaled: Vec<f64> = weights.iter().map(|w| w * 0.01).collect();
+        let (f_s, _, _) = fit_dynamics_step(&z, &y, 1e-6, 0, samples, Some(&scaled)).unwrap();
+        let (f_w, _, _) = fit_dynamics_step(&z, &y, 1e-6, 0, samples, Some(&weights)).unwrap();
+        assert!((&f_s - &f_w).amax() < 1e-10);
+    }
+
+    #[test]
+    fn weighted_quadratic_fit_is_the_fit_on_repeated_samples() {
+        let mut rng = StdRng::seed_from_u64(12);
+        let (samples, d) = (30, 3);
+        let x = gaussian_matrix(&mut rng, samples, d, 1.0);
+        let c = DVector::from_fn(samples, |i, _| (x[(i, 0)] * x[(i, 1)]).powi(2) + x[(i, 2)].powi(3));
+        let counts: Vec<usize> = (0..samples).map(|i| 1 + i % 4).collect();
+        let weights: Vec<f64> = counts.iter().map(|&c| c as f64).collect();
+        let c_rep = DVector::from_column_slice(
+            repeated(&DMatrix::from_column_slice(samples, 1, c.as_slice()), &counts).as_slice(),
+        );
+        // The weights are scaled to mean 1: a fixed ridge on N weighted rows is that ridge times
+        // (sum of counts / N) on the repeated rows.
+        let rows = counts.iter().sum::<usize>() as f64 / samples as f64;
+        for (lambda, psd) in [(0.0, false), (1e-3, true)] {
+            let w = fit_quadratic(&x, &c, Ridge::Fixed(lambda), psd, Some(&weights)).unwrap();
+            let r = fit_quadratic(&repeated(&x, &counts), &c_rep, Ridge::Fixed(lambda * rows), psd, None).unwrap();
+            assert!((&w.hessian - &r.hessian).amax() < 1e-8, "ridge {lambda}");
+            assert!((&w.gradient - &r.gradient).amax() < 1e-8);
+            assert!((&w.center - &r.center).amax() < 1e-10);
+            assert!((w.intercept - r.intercept).abs() < 1e-8);
+            assert!((w.r2 - r.r2).abs() < 1e-10 && (w.rmse - r.rmse).abs() < 1e-10);
+        }
     }
 }

@@ -33,6 +33,7 @@ ROW_KEYS = {
     "accepted",
     "mean_cost",
     "distance",
+    "batch_size",
     "batch_distance",
     "spread",
     "cost_r2",

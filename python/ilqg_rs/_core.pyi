@@ -398,8 +398,8 @@ class Learner:
 
     Protocol (``ilqg_rs.learn`` runs it):
 
-    1. roll out ``controller`` N times with noise ``sample_noise()`` (N, T, m) and call
-       ``tell(states (N, T+1, n), actions (N, T, m), costs (N, T+1))``;
+    1. roll out ``controller`` N = ``batch_size`` times with noise ``sample_noise()``
+       (N, T, m) and call ``tell(states (N, T+1, n), actions (N, T, m), costs (N, T+1))``;
     2. with ``step_rule="line_search"``, run each of ``candidates`` once without noise and
        call ``evaluate(costs (C, T+1))``.
 
@@ -450,14 +450,27 @@ class Learner:
             it; pass the actions actually executed to ``tell``. When ``bounds`` is None, the
             envelope's ``low``/``high`` are the bounds. Saved with the learner. None: no
             envelope.
+        reuse: sample reuse: the samples of the last 8 batches join every regression with
+            the weight ``reuse * exp(-rho / (2 reuse_width**2))``, rho the squared distance
+            of a sample's actions from those the current controller takes at its states
+            (mean over steps); the next batch then needs only ``batch_size`` new samples
+            (``n_samples`` less the whole part of the past's total weight, at least
+            ``min_samples``). >= 0, 0 = off; None for the recommended value (1 for "task",
+            0 for "state"/"state_action").
+        reuse_width: sample reuse: the kernel's width in action units (degrees on the
+            iiwa), the distance over which the model stays linear (> 0); None for 3.
+        min_samples: sample reuse: the fewest new samples per batch (>= 2; at most
+            ``n_samples`` are asked for); None for 3.
 
     Raises:
         ValueError: an out-of-range setting, an unknown name, a wrong shape or NaN/Inf,
             ``cost_model="task"`` without ``targets``, ``bounds`` narrower than
             ``2 * bound_margin``, or an ``envelope`` not of m = n joints.
-        ValueError: also a ``horizon`` < 1, ``n_samples`` < 2 or a ``seed`` outside
+        ValueError: also a ``horizon`` < 1, ``n_samples`` < 2, ``min_samples`` < 2, a
+            negative ``reuse``, a ``reuse_width`` <= 0 or a ``seed`` outside
             ``0 <= seed < 2**64``.
-        TypeError: a ``horizon``, ``n_samples`` or ``seed`` that is not an integer.
+        TypeError: a ``horizon``, ``n_samples``, ``min_samples`` or ``seed`` that is not an
+            integer.
         MemoryError: a ``horizon`` or ``n_samples`` whose arrays exceed what the core allocates
             at once (2**28 numbers).
 
@@ -489,6 +502,9 @@ class Learner:
         bounds: ArrayLike | None = None,
         bound_margin: float = 1.0,
         envelope: SafetyEnvelope | None = None,
+        reuse: float | None = None,
+        reuse_width: float | None = None,
+        min_samples: int | None = None,
     ) -> Self: ...
     @property
     def controller(self) -> LinearGaussian:
@@ -523,7 +539,25 @@ class Learner:
         """T, the number of time steps."""
     @property
     def n_samples(self) -> int:
-        """N, rollouts per batch."""
+        """N, rollouts per batch (without sample reuse; with it, the first batch's)."""
+    @property
+    def reuse(self) -> float:
+        """Sample reuse: the weight of a past sample the current controller could have drawn
+        (0: off)."""
+    @property
+    def reuse_width(self) -> float:
+        """Sample reuse: the kernel's width in action units."""
+    @property
+    def min_samples(self) -> int:
+        """Sample reuse: the fewest new samples per batch."""
+    @property
+    def batch_size(self) -> int:
+        """How many rollouts the next batch needs: ``n_samples``, fewer while reused samples
+        weigh in (``tell`` refuses a smaller batch then)."""
+    @property
+    def reuse_weights(self) -> _Array:
+        """The weights of the kept past samples in the next fit (M,), oldest batch first,
+        samples in batch order; empty without reuse or before the first batch."""
     @property
     def cov_ini(self) -> float:
         """The initial exploration variance."""
@@ -607,7 +641,7 @@ class Learner:
         """Standard normal noise (count, T, m) for a batch, reproducible from the seed.
 
         Args:
-            count: the number of rollouts N; None for ``n_samples``.
+            count: the number of rollouts N; None for ``batch_size``.
 
         Each call draws a new, independent block (the learner counts its draws).
 
@@ -639,7 +673,8 @@ class Learner:
         Raises:
             RuntimeError: line search candidates await ``evaluate()``.
             ValueError: a wrong shape, NaN/Inf, missing ``tool_points`` for the "task"
-                model, or too few samples for the regressions.
+                model, too few samples for the regressions, or (with sample reuse) fewer
+                than ``batch_size``.
             NotPositiveDefinite: no eta up to ``ETA_MAX`` gives a PD Q_uu.
             EtaSearchError: no eta meets the KL bound.
         """
@@ -713,6 +748,7 @@ def fit(
     alpha: float = 1e-7,
     reference_states: ArrayLike | None = None,
     reference_points: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
 ) -> LocalModel:
     """Fits the local model on a batch: per-step ridge regressions of the dynamics and a
     quadratic model of the measured cost.
@@ -735,13 +771,19 @@ def fit(
         reference_states: (T+1, n) of a noise-free rollout anchoring the "task"
             linearisation; give both references or neither (None: the sample mean).
         reference_points: (T+1, P, 3) of that rollout.
+        weights: (N,) weights of the samples (finite, >= 0, at least two positive): every
+            regression becomes weighted least squares (weighted means and covariances, rows
+            scaled by ``sqrt(w)``); scaling all weights changes nothing, and integer weights
+            give the fit on that many copies of each sample (up to the fixed ridge of the
+            "state" cost, which acts on weights scaled to mean 1, and the GCV of
+            "state_action", which counts rows). None: all 1.
 
     Returns:
         The model, with ``cost_r2`` and ``cost_rmse`` (T,).
 
     Raises:
         ValueError: a wrong shape, NaN/Inf, an unknown ``cost_model``, a bad ``ridge``,
-            ``v`` or ``alpha``, missing "task" inputs, or too few samples (dynamics need
+            ``v`` or ``alpha``, missing "task" inputs, bad ``weights``, or too few samples (dynamics need
             N >= 2, the "state" cost N >= 1 + r + r(r+1)/2 for r varying directions, the
             "task" model N >= n + 1).
     """

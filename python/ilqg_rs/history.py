@@ -22,8 +22,10 @@ class History:
         rows: per iteration: ``iteration``, ``rollouts`` (this iteration), ``total_rollouts``,
             ``epsilon``, ``next_epsilon``, ``eta``, ``kl``, ``accepted``, ``mean_cost`` (batch mean
             of ``sum_t c_t``), ``distance`` (noise-free final distance of the controller kept,
-            mm), ``batch_distance`` (median final distance of the batch), ``spread`` (standard
-            deviation of the batch's final tool positions, mm, or of its final distances),
+            mm), ``batch_size`` (the batch's rollouts: fewer than ``n_samples`` while reused
+            samples weigh in), ``batch_distance`` (median final distance of the batch),
+            ``spread`` (standard deviation of the batch's final tool positions, mm, or of its
+            final distances),
             ``cost_r2`` (mean R² of the cost fits), ``message``, and how a distance below the
             tolerance was confirmed (:mod:`ilqg_rs.confirm`): ``confirmed`` (the upper bound is
             below the tolerance: the run ends), ``confirmed_distance`` (mean of the

@@ -517,6 +517,7 @@ def _row(iteration: int, used: int, total: int, update: Any, distance: float, ba
         "accepted": update.accepted,
         "mean_cost": update.batch_cost,
         "distance": distance,
+        "batch_size": int(batch.states.shape[0]),
         "batch_distance": float(np.median(batch.distances[:, -1])),
         "spread": batch.spread(),
         "cost_r2": float(np.mean(update.cost_r2)) if update.cost_r2 else None,

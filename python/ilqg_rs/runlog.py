@@ -190,9 +190,10 @@ class _Checker:
         elif kind == "told":
             _require(iteration not in self.told, f"a second 'told' record for iteration {iteration}")
             batch = {index for (it, phase, index) in self.seen if it == iteration and phase == "batch"}
+            # A learner that reuses samples asks for batches of 2..n_samples rollouts.
             _require(
-                batch == set(range(self.n_samples)),
-                f"'told' for iteration {iteration} before its {self.n_samples} batch rollouts",
+                len(batch) >= 2 and batch == set(range(len(batch))),
+                f"'told' for iteration {iteration} before its batch rollouts 0, 1, ... (got {sorted(batch)})",
             )
             _require(isinstance(record.get("update"), dict), "'update' is not an object")
             _require(isinstance(record.get("learner"), dict), "'learner' is not an object")

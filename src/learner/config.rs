@@ -129,17 +129,28 @@ pub struct Recommended {
     pub n_samples: usize,
     pub search_factors: Vec<f64>,
     pub search_grow: f64,
+    /// The sample-reuse strength (0: off).
+    pub reuse: f64,
 }
 
 /// The scalar fits need N >= 36 (their 36 parameters for n = 7) and do best at T = 3; the task
 /// model needs only N >= n + 1, so N = 9 (one spare) at T = 1, with two candidates and fast
 /// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
+/// Sample reuse is on for the task model (fewer rollouts, most under measurement noise) and
+/// off for the scalar fits (their quadratic cost fit, from samples of other iterations, missed
+/// the tolerance more often).
 pub fn recommended(cost_model: CostModel) -> Recommended {
     match cost_model {
-        CostModel::State | CostModel::StateAction => {
-            Recommended { horizon: 3, n_samples: 40, search_factors: SEARCH_FACTORS.to_vec(), search_grow: 4.0 }
+        CostModel::State | CostModel::StateAction => Recommended {
+            horizon: 3,
+            n_samples: 40,
+            search_factors: SEARCH_FACTORS.to_vec(),
+            search_grow: 4.0,
+            reuse: 0.0,
+        },
+        CostModel::Task => {
+            Recommended { horizon: 1, n_samples: 9, search_factors: vec![1.0, 0.25], search_grow: 8.0, reuse: 1.0 }
         }
-        CostModel::Task => Recommended { horizon: 1, n_samples: 9, search_factors: vec![1.0, 0.25], search_grow: 8.0 },
     }
 }
 
@@ -198,6 +209,32 @@ pub struct Config {
     /// ([`super::Learner::rollout_controller`], [`super::Learner::candidates`]); needs `m = n`.
     pub envelope: Option<SafetyEnvelope>,
     pub seed: u64,
+    /// Sample reuse (see `reuse`): the weight in the regressions of a past sample that the
+    /// current controller could have drawn; 0 turns it off (as in states written before it).
+    #[serde(default)]
+    pub reuse: f64,
+    /// Sample reuse: the kernel's width in action units (the distance over which the model
+    /// stays linear).
+    #[serde(default = "default_reuse_width")]
+    pub reuse_width: f64,
+    /// Sample reuse: the fewest new samples per batch, whatever the weight of the past (and
+    /// at most `n_samples`).
+    #[serde(default = "default_min_samples")]
+    pub min_samples: usize,
+}
+
+/// The default kernel width of sample reuse, in action units (degrees on the iiwa).
+pub const REUSE_WIDTH: f64 = 3.0;
+
+/// The default fewest new samples per batch with sample reuse.
+pub const MIN_SAMPLES: usize = 3;
+
+fn default_reuse_width() -> f64 {
+    REUSE_WIDTH
+}
+
+fn default_min_samples() -> usize {
+    MIN_SAMPLES
 }
 
 impl Config {
@@ -228,6 +265,9 @@ impl Config {
             bound_margin: 1.0,
             envelope: None,
             seed: 0,
+            reuse: defaults.reuse,
+            reuse_width: REUSE_WIDTH,
+            min_samples: MIN_SAMPLES,
         }
     }
 
@@ -310,6 +350,11 @@ impl Config {
             if let Some(i) = (0..m).find(|&i| low[i] + self.bound_margin > high[i] - self.bound_margin) {
                 return Err(invalid("bounds", format!("low[{i}] + bound_margin exceeds high[{i}] - bound_margin")));
             }
+        }
+        check_non_negative("reuse", self.reuse)?;
+        check_positive("reuse_width", self.reuse_width)?;
+        if self.min_samples < 2 {
+            return Err(invalid("min_samples", format!("expected at least 2, got {}", self.min_samples)));
         }
         check_non_negative("margin", self.margin)
     }

@@ -42,10 +42,12 @@ use crate::validate::{check_finite, check_positive, check_result, check_size};
 mod bounded;
 pub mod config;
 mod exploration;
+pub mod reuse;
 mod task;
 
 use bounded::{solve_within_bounds, Searches};
 pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
+use reuse::{Merged, PastBatch};
 pub use task::Reference;
 
 /// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
@@ -159,6 +161,9 @@ pub struct Learner {
     /// (absent from states written before it was counted: 0).
     #[serde(default)]
     rollouts: usize,
+    /// Sample reuse: the latest batches, oldest first (at most [`reuse::MEMORY`]).
+    #[serde(default)]
+    past: Vec<PastBatch>,
 }
 
 impl Learner {
@@ -182,6 +187,7 @@ impl Learner {
             baseline_cost: None,
             reference: None,
             rollouts: 0,
+            past: Vec::new(),
         })
     }
 
@@ -252,14 +258,64 @@ impl Learner {
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
             return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
         }
-        match self.config.step_rule {
+        let needed = self.batch_size();
+        if self.reusing() && batch.n_samples < needed {
+            return Err(CoreError::TooFewSamples {
+                what: "the batch (batch_size counts the weight of the reused samples)".into(),
+                needed,
+                got: batch.n_samples,
+            });
+        }
+        let update = match self.config.step_rule {
             StepRule::Paper => self.tell_paper(batch, tool_points),
             StepRule::Gps => self.tell_gps(batch, tool_points),
             StepRule::LineSearch => self.tell_line_search(batch, tool_points),
+        }?;
+        if self.config.reuse > 0.0 {
+            if self.past.len() == reuse::MEMORY {
+                self.past.remove(0);
+            }
+            let points = tool_points.filter(|_| self.config.cost_model == CostModel::Task);
+            self.past.push(PastBatch::of(batch, points));
         }
+        Ok(update)
+    }
+
+    /// Whether past samples join the next fit.
+    fn reusing(&self) -> bool {
+        self.config.reuse > 0.0 && !self.past.is_empty()
+    }
+
+    /// The weights of the kept past samples under the current controller (empty without reuse).
+    pub fn reuse_weights(&self) -> Vec<f64> {
+        if !self.reusing() {
+            return Vec::new();
+        }
+        reuse::weights(&self.past, &self.controller, self.config.reuse, self.config.reuse_width)
+    }
+
+    /// How many new samples the next batch needs: `n_samples`, less the whole part of the
+    /// reused samples' total weight, but at least `min_samples`.
+    pub fn batch_size(&self) -> usize {
+        let n = self.config.n_samples;
+        if !self.reusing() {
+            return n;
+        }
+        let prior: f64 = self.reuse_weights().iter().sum();
+        // Float-to-int casts saturate; the weight is finite and >= 0.
+        n.saturating_sub(prior.floor() as usize).max(self.config.min_samples).min(n)
     }
 
     fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
+        if self.reusing() {
+            let merged = Merged::new(batch, tool_points, &self.past, &self.reuse_weights(), self.config.reuse);
+            let points = tool_points.map(|_| merged.points.as_slice());
+            return self.fit_batch(&merged.batch(batch)?, points);
+        }
+        self.fit_batch(batch, tool_points)
+    }
+
+    fn fit_batch(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
         match (&self.config.task, tool_points) {
             (Some(task), Some(points)) if self.config.cost_model == CostModel::Task => {
                 let data = TaskData {
@@ -697,6 +753,13 @@ impl Learner {
             |name: &str, c: &LinearGaussian| check_shape(name, (c.horizon(), c.action_dim(), c.state_dim()));
         let check_model = |name: &str, m: &LocalModel| check_shape(name, (m.horizon(), m.action_dim(), m.state_dim()));
         check_controller("controller", &self.controller)?;
+        if self.past.len() > reuse::MEMORY {
+            return Err(invalid("past", format!("expected at most {} past batches", reuse::MEMORY)));
+        }
+        let point_width = config.task_model().map_or(0, |t| t.targets.len());
+        for batch in &self.past {
+            batch.check(config.horizon, config.x0.len(), config.u0.len(), point_width)?;
+        }
         if self.controller.envelope.is_some() {
             return Err(invalid("controller", "the stored controller carries no envelope (the configuration does)"));
         }
@@ -848,7 +911,49 @@ mod tests {
             bound_margin: 1.0,
             envelope: None,
             seed: 7,
+            reuse: 0.0,
+            reuse_width: 3.0,
+            min_samples: 3,
         }
+    }
+
+    #[test]
+    fn reused_samples_are_weighted_by_their_distance_and_shrink_the_next_batch() {
+        let mut cfg = config(StepRule::Gps);
+        cfg.reuse = 1.0;
+        cfg.reuse_width = 2.0;
+        let mut learner = Learner::new(cfg).unwrap();
+        assert_eq!(learner.batch_size(), 20);
+        assert!(learner.reuse_weights().is_empty());
+        let target = DVector::from_vec(vec![0.3, -0.2]);
+        let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+        learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+        // The weights by hand: exp(-|u - (K x + k)|^2 / (2 width^2)) under the new controller.
+        let ctrl = &learner.controller;
+        let expected: Vec<f64> = (0..20)
+            .map(|i| {
+                let x = DVector::from_column_slice(&s[i * 4..i * 4 + 2]);
+                let u = DVector::from_column_slice(&a[i * 2..i * 2 + 2]);
+                let mean = &ctrl.gains[0] * x + &ctrl.offsets[0];
+                (-(u - mean).norm_squared() / 8.0).exp()
+            })
+            .collect();
+        let weights = learner.reuse_weights();
+        assert!(weights.iter().zip(&expected).all(|(w, e)| (w - e).abs() < 1e-12));
+        let total: f64 = expected.iter().sum();
+        assert_eq!(learner.batch_size(), (20 - total.floor() as usize).max(3));
+        assert!(learner.batch_size() < 20, "{total}");
+        // A batch smaller than that is refused; one of batch_size samples is taken.
+        let (s, a, c) = rollout_kinematic(&mut learner, &target, 2, true);
+        let err = learner.tell(&Batch::new(2, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap_err();
+        assert!(matches!(err, CoreError::TooFewSamples { .. }), "{err}");
+        let size = learner.batch_size();
+        let (s, a, c) = rollout_kinematic(&mut learner, &target, size, true);
+        learner.tell(&Batch::new(size, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+        assert_eq!(learner.past.len(), 2);
+        // The past survives a round trip through JSON.
+        let back = Learner::from_json(&learner.to_json()).unwrap();
+        assert_eq!(back, learner);
     }
 
     fn run(step_rule: StepRule, iterations: usize) -> (Learner, f64) {

@@ -14,7 +14,7 @@ use crate::regression::CostModel;
 #[pyfunction]
 #[pyo3(signature = (
     states, actions, costs, cost_model = "state", ridge = 1e-6, psd = true, *, tool_points = None,
-    targets = None, v = 0.1, alpha = 1e-7, reference_states = None, reference_points = None
+    targets = None, v = 0.1, alpha = 1e-7, reference_states = None, reference_points = None, weights = None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn fit(
@@ -31,9 +31,18 @@ pub(crate) fn fit(
     alpha: f64,
     reference_states: Option<&Bound<'_, PyAny>>,
     reference_points: Option<&Bound<'_, PyAny>>,
+    weights: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyLocalModel> {
     let cost_model = CostModel::parse(cost_model)?;
     let batch = OwnedBatch::extract(states, actions, costs, None)?;
+    let weights = weights.map(|w| points_arg("weights", w, &["N"], &[Some(batch.sizes.0)])).transpose()?;
+    let view = || -> crate::Result<crate::batch::Batch<'_>> {
+        let plain = batch.view()?;
+        match &weights {
+            Some(w) => plain.with_weights(w),
+            None => Ok(plain),
+        }
+    };
     let fitted = if cost_model == CostModel::Task {
         let (samples, horizon, n, _) = batch.sizes;
         let targets =
@@ -64,10 +73,10 @@ pub(crate) fn fit(
                 alpha,
                 reference: reference.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
             };
-            crate::regression::fit_task(&batch.view()?, &task, ridge)
+            crate::regression::fit_task(&view()?, &task, ridge)
         })?
     } else {
-        detach(py, || crate::regression::fit(&batch.view()?, cost_model, ridge, psd))?
+        detach(py, || crate::regression::fit(&view()?, cost_model, ridge, psd))?
     };
     Ok(PyLocalModel { inner: fitted.model, cost_r2: Some(fitted.cost_r2), cost_rmse: Some(fitted.cost_rmse) })
 }

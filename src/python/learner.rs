@@ -136,7 +136,7 @@ impl PyLearner {
         cost_model = "state", seed = None, u0 = None, ridge = 1e-6, psd = true, margin = 0.0,
         line_search_factors = None, line_search_grow = None, score = "final", targets = None,
         v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
-        bound_margin = 1.0, envelope = None
+        bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -162,6 +162,9 @@ impl PyLearner {
         bounds: Option<&Bound<'_, PyAny>>,
         bound_margin: f64,
         envelope: Option<&Bound<'_, PySafetyEnvelope>>,
+        reuse: Option<f64>,
+        reuse_width: Option<f64>,
+        min_samples: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -196,6 +199,15 @@ impl PyLearner {
         config.bound_margin = bound_margin;
         if let Some(e) = envelope {
             config = config.with_envelope(e.get().inner.clone());
+        }
+        if let Some(strength) = reuse {
+            config.reuse = strength;
+        }
+        if let Some(width) = reuse_width {
+            config.reuse_width = width;
+        }
+        if let Some(count) = min_samples {
+            config.min_samples = count_arg("min_samples", count, 2)?;
         }
         config.seed = match seed {
             Some(s) => seed_arg(s)?,
@@ -248,6 +260,30 @@ impl PyLearner {
     #[getter]
     fn n_samples(&self, py: Python<'_>) -> usize {
         self.config(py, |c| c.n_samples)
+    }
+    /// Sample reuse: the weight of a past sample the current controller could have drawn (0: off).
+    #[getter]
+    fn reuse(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.reuse)
+    }
+    #[getter]
+    fn reuse_width(&self, py: Python<'_>) -> f64 {
+        self.config(py, |c| c.reuse_width)
+    }
+    #[getter]
+    fn min_samples(&self, py: Python<'_>) -> usize {
+        self.config(py, |c| c.min_samples)
+    }
+    /// How many rollouts the next batch needs (n_samples, fewer while reused samples weigh in).
+    #[getter]
+    fn batch_size(&self, py: Python<'_>) -> usize {
+        self.lock(py).batch_size()
+    }
+    /// The weights of the kept past samples in the next fit, oldest batch first (empty without
+    /// reuse or before the first batch).
+    #[getter]
+    fn reuse_weights<'py>(&self, py: Python<'py>) -> Bound<'py, numpy::PyArray1<f64>> {
+        numpy::IntoPyArray::into_pyarray(self.lock(py).reuse_weights(), py)
     }
     #[getter]
     fn cov_ini(&self, py: Python<'_>) -> f64 {
@@ -356,7 +392,7 @@ impl PyLearner {
         let mut learner = self.lock(py);
         let count = match count {
             Some(c) => count_arg("count", c, 0)?,
-            None => learner.config().n_samples,
+            None => learner.batch_size(),
         };
         let (horizon, m) = (learner.config().horizon, learner.action_dim());
         let values = learner.sample_noise(count)?;

@@ -1,0 +1,156 @@
+//! Sample reuse: the samples of earlier batches join each regression, weighted by how likely
+//! the current controller is to have drawn them.
+//!
+//! A past sample `i` with states `x_it` and actions `u_it` weighs
+//! `w_i = strength exp(-rho_i / (2 width^2))` with `rho_i = sum_t |u_it - (K_t x_it + k_t)|^2 / T`:
+//! the squared distance of its actions from those the current controller would take at its
+//! states, in action units. The regressions are then weighted least squares on the new batch
+//! (weight 1) and the past samples, which is the posterior mean under the Gaussian prior those
+//! past samples would give: a conjugate prior from past data whose strength falls off with the
+//! distance. The width is the scale on which the dynamics and the tool point stay linear (a
+//! few degrees of joint angle on the iiwa), not the exploration's: the exploration shrinks by
+//! orders of magnitude near the target while the step between iterations does not, so a kernel
+//! in exploration units would never reuse anything; one much wider than the linear region
+//! mixes in samples whose Jacobian differs, and the learner stalls on a stale model. With the
+//! weight of the past, a batch may have fewer samples than the regression has parameters
+//! ([`super::Learner::batch_size`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::batch::Batch;
+use crate::controller::LinearGaussian;
+use crate::error::{invalid, Result};
+use crate::validate::check_finite;
+
+/// How many past batches are kept: older ones are forgotten (their weight has mostly fallen
+/// off by then, as the controller has moved on).
+pub const MEMORY: usize = 8;
+
+/// Past weights below this fraction of the strength are left out of the regressions.
+const NEGLIGIBLE: f64 = 1e-3;
+
+/// One past batch, C-order: `states (N, T+1, n)`, `actions (N, T, m)`, `costs (N, T+1)`, and
+/// the tool points `(N, T+1, P, 3)` of the "task" model (empty otherwise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PastBatch {
+    pub n_samples: usize,
+    pub states: Vec<f64>,
+    pub actions: Vec<f64>,
+    pub costs: Vec<f64>,
+    pub points: Vec<f64>,
+}
+
+impl PastBatch {
+    pub fn of(batch: &Batch, points: Option<&[f64]>) -> Self {
+        Self {
+            n_samples: batch.n_samples,
+            states: batch.states.to_vec(),
+            actions: batch.actions.to_vec(),
+            costs: batch.costs.to_vec(),
+            points: points.map(<[f64]>::to_vec).unwrap_or_default(),
+        }
+    }
+
+    /// Checks the sizes against `(T, n, m)` and the tool points per sample (`0` without).
+    pub fn check(&self, horizon: usize, n: usize, m: usize, point_width: usize) -> Result<()> {
+        let sizes = [
+            (self.states.len(), self.n_samples * (horizon + 1) * n),
+            (self.actions.len(), self.n_samples * horizon * m),
+            (self.costs.len(), self.n_samples * (horizon + 1)),
+            (self.points.len(), self.n_samples * (horizon + 1) * point_width),
+        ];
+        if self.n_samples == 0 || sizes.iter().any(|(got, expected)| got != expected) {
+            return Err(invalid("past", "a past batch's arrays do not match its sizes and the configuration"));
+        }
+        for values in [&self.states, &self.actions, &self.costs, &self.points] {
+            check_finite("past", values)?;
+        }
+        Ok(())
+    }
+}
+
+/// The kernel weight of every sample of `past` (in order) under `controller`.
+pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, width: f64) -> Vec<f64> {
+    let (horizon, n, m) = (controller.horizon(), controller.state_dim(), controller.action_dim());
+    let mut mean = vec![0.0; m];
+    let mut out = Vec::with_capacity(past.iter().map(|p| p.n_samples).sum());
+    for batch in past {
+        for i in 0..batch.n_samples {
+            let mut rho = 0.0;
+            for t in 0..horizon {
+                let x = &batch.states[(i * (horizon + 1) + t) * n..][..n];
+                let u = &batch.actions[(i * horizon + t) * m..][..m];
+                // The stored controller carries no envelope: this is `K_t x + k_t`.
+                controller.act_into(t, x, None, &mut mean);
+                rho += u.iter().zip(&mean).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+            }
+            rho /= horizon as f64;
+            let w = strength * (-rho / (2.0 * width * width)).exp();
+            out.push(if w.is_finite() { w } else { 0.0 });
+        }
+    }
+    out
+}
+
+/// The new batch followed by the past samples that weigh more than [`NEGLIGIBLE`], as owned
+/// arrays with their weights (1 for the new samples).
+pub struct Merged {
+    pub n_samples: usize,
+    pub states: Vec<f64>,
+    pub actions: Vec<f64>,
+    pub costs: Vec<f64>,
+    pub points: Vec<f64>,
+    pub weights: Vec<f64>,
+}
+
+impl Merged {
+    pub fn new(batch: &Batch, points: Option<&[f64]>, past: &[PastBatch], past_weights: &[f64], strength: f64) -> Self {
+        let (horizon, n, m) = (batch.horizon, batch.state_dim, batch.action_dim);
+        let point_width = points.map_or(0, |p| p.len() / (batch.n_samples * (horizon + 1)));
+        let mut merged = Self {
+            n_samples: batch.n_samples,
+            states: batch.states.to_vec(),
+            actions: batch.actions.to_vec(),
+            costs: batch.costs.to_vec(),
+            points: points.map(<[f64]>::to_vec).unwrap_or_default(),
+            weights: vec![1.0; batch.n_samples],
+        };
+        let mut w = past_weights.iter();
+        for p in past {
+            for i in 0..p.n_samples {
+                let weight = *w.next().expect("one weight per past sample");
+                if weight <= NEGLIGIBLE * strength {
+                    continue;
+                }
+                merged.n_samples += 1;
+                merged.weights.push(weight);
+                merged.states.extend_from_slice(&p.states[i * (horizon + 1) * n..][..(horizon + 1) * n]);
+                merged.actions.extend_from_slice(&p.actions[i * horizon * m..][..horizon * m]);
+                merged.costs.extend_from_slice(&p.costs[i * (horizon + 1)..][..horizon + 1]);
+                if point_width > 0 {
+                    let row = (horizon + 1) * point_width;
+                    merged.points.extend_from_slice(&p.points[i * row..][..row]);
+                }
+            }
+        }
+        merged
+    }
+
+    /// The merged batch, borrowed, with its weights.
+    ///
+    /// # Errors
+    /// As [`Batch::with_weights`] (not for a valid new batch: its weights are 1).
+    pub fn batch(&self, like: &Batch) -> Result<Batch<'_>> {
+        Batch {
+            n_samples: self.n_samples,
+            states: &self.states,
+            actions: &self.actions,
+            costs: &self.costs,
+            weights: None,
+            fresh: like.n_samples,
+            ..*like
+        }
+        .with_weights(&self.weights)
+    }
+}

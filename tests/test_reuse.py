@@ -1,0 +1,214 @@
+"""Sample reuse: weighted regressions against independent computations, the learner's kernel
+weights and batch sizes, bad settings, persistence, and runs on the iiwa."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import ilqg_rs
+from ilqg_rs.envs import IiwaPositioning, MeasurementNoise
+
+
+def random_batch(rng, samples=14, horizon=2, n=3, m=2):
+    states = rng.normal(size=(samples, horizon + 1, n))
+    actions = rng.normal(size=(samples, horizon, m))
+    # Nonlinear dynamics and cost: weights change the fit.
+    for t in range(horizon):
+        z = np.concatenate([states[:, t], actions[:, t]], axis=1)
+        states[:, t + 1] = np.tanh(z @ rng.normal(size=(n + m, n))) + 0.1 * rng.normal(size=(samples, n))
+    costs = (states**2).sum(-1) + 0.3 * states[..., 0] ** 3
+    return states, actions, costs
+
+
+def model_arrays(model):
+    return [
+        model.F,
+        model.f,
+        model.dyn_cov,
+        model.cost_zz,
+        model.cost_z,
+        model.final_xx,
+        model.final_x,
+        model.x0_mean,
+        model.x0_cov,
+    ]
+
+
+def test_weighted_dynamics_are_numpy_weighted_least_squares():
+    rng = np.random.default_rng(0)
+    states, actions, costs = random_batch(rng, samples=40)
+    weights = rng.uniform(0.05, 3.0, size=40)
+    model = ilqg_rs.fit(states, actions, costs, ridge=0.0, weights=weights)
+    for t in range(2):
+        z = np.concatenate([states[:, t], actions[:, t], np.ones((40, 1))], axis=1)
+        root = np.sqrt(weights)[:, None]
+        coef, *_ = np.linalg.lstsq(root * z, root * states[:, t + 1], rcond=None)
+        np.testing.assert_allclose(model.F[t], coef[:-1].T, atol=1e-10)
+        np.testing.assert_allclose(model.f[t], coef[-1], atol=1e-10)
+        residual = states[:, t + 1] - z @ coef
+        cov = (weights[:, None, None] * residual[:, :, None] * residual[:, None, :]).sum(0) / weights.sum()
+        np.testing.assert_allclose(model.dyn_cov[t], cov, atol=1e-12)
+    mean = weights @ states[:, 0] / weights.sum()
+    np.testing.assert_allclose(model.x0_mean, mean, atol=1e-12)
+
+
+@pytest.mark.parametrize("cost_model", ["state", "state_action", "task"])
+def test_integer_weights_are_repeated_samples(cost_model):
+    rng = np.random.default_rng(1)
+    samples = 60 if cost_model != "task" else 14
+    states, actions, costs = random_batch(rng, samples=samples, n=3, m=3)
+    counts = rng.integers(1, 4, size=samples)
+    options = {}
+    repeated_options = {}
+    if cost_model == "task":
+        points = rng.normal(size=(samples, 3, 2, 3)) + states[..., None, :1]
+        targets = np.zeros((2, 3))
+        options = {"tool_points": points, "targets": targets}
+        repeated_options = {"tool_points": np.repeat(points, counts, axis=0), "targets": targets}
+    # The "state" cost's fixed ridge acts on weights scaled to mean 1: none here.
+    ridge = 0.0 if cost_model == "state" else 1e-6
+    weighted = ilqg_rs.fit(states, actions, costs, cost_model, ridge, weights=counts.astype(float), **options)
+    repeated = ilqg_rs.fit(
+        *(np.repeat(a, counts, axis=0) for a in (states, actions, costs)), cost_model, ridge, **repeated_options
+    )
+    compared = model_arrays(weighted), model_arrays(repeated)
+    if cost_model == "state_action":
+        # Its ridge is chosen by GCV, which counts rows: only the dynamics compare.
+        compared = compared[0][:3] + compared[0][7:], compared[1][:3] + compared[1][7:]
+    else:
+        np.testing.assert_allclose(weighted.cost_r2, repeated.cost_r2, atol=1e-9)
+    for a, b in zip(*compared, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
+
+
+def test_scaling_the_weights_changes_nothing():
+    rng = np.random.default_rng(2)
+    states, actions, costs = random_batch(rng, samples=50)
+    weights = rng.uniform(0.1, 2.0, size=50)
+    a = ilqg_rs.fit(states, actions, costs, weights=weights)
+    b = ilqg_rs.fit(states, actions, costs, weights=1e-3 * weights)
+    for x, y in zip(model_arrays(a), model_arrays(b), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "weights, message",
+    [
+        (np.ones(13), "weights"),
+        (np.full(14, np.nan), "weights"),
+        (-np.ones(14), "weights"),
+        (np.eye(14)[0], "at least two positive"),
+        (np.ones((14, 1)), "weights"),
+    ],
+)
+def test_bad_weights_are_value_errors(weights, message):
+    states, actions, costs = random_batch(np.random.default_rng(3))
+    with pytest.raises(ValueError, match=message):
+        ilqg_rs.fit(states, actions, costs, "state_action", weights=weights)
+
+
+@pytest.mark.parametrize(
+    "options, name",
+    [
+        ({"reuse": -1.0}, "reuse"),
+        ({"reuse_width": 0.0}, "reuse_width"),
+        ({"min_samples": 1}, "min_samples"),
+        ({"reuse": float("nan")}, "reuse"),
+    ],
+)
+def test_bad_reuse_settings_are_value_errors(options, name):
+    with pytest.raises(ValueError, match=name):
+        ilqg_rs.Learner(np.zeros(2), seed=0, **options)
+
+
+def kinematic_batch(learner, target, count):
+    """Rollouts of x1 = u0 from x0 (T = 1), cost |x - target|^2."""
+    noise = learner.sample_noise(count)
+    x0 = np.repeat(learner.x0[None], count, axis=0)
+    ctrl = learner.controller
+    actions = np.stack([ctrl.act(0, x0[i], noise[i, 0]) for i in range(count)])[:, None]
+    states = np.stack([x0, actions[:, 0]], axis=1)
+    costs = ((states - target) ** 2).sum(-1)
+    return states, actions, costs
+
+
+def test_learner_weights_follow_the_kernel_and_shrink_the_batch():
+    target = np.array([0.4, -0.3])
+    learner = ilqg_rs.Learner(np.zeros(2), horizon=1, n_samples=20, step_rule="gps", seed=4, reuse=0.5, reuse_width=2.0)
+    assert learner.batch_size == 20 and learner.reuse_weights.shape == (0,)
+    states, actions, costs = kinematic_batch(learner, target, 20)
+    learner.tell(states, actions, costs)
+    ctrl = learner.controller  # the new controller: the weights are under it
+    mean = np.stack([ctrl.act(0, states[i, 0]) for i in range(20)])
+    expected = 0.5 * np.exp(-((actions[:, 0] - mean) ** 2).sum(-1) / (2 * 2.0**2))
+    np.testing.assert_allclose(learner.reuse_weights, expected, rtol=1e-12)
+    size = max(learner.min_samples, 20 - int(np.floor(expected.sum())))
+    assert learner.batch_size == size < 20
+    assert learner.sample_noise().shape == (size, 1, 2)
+    small = kinematic_batch(learner, target, size - 1)
+    with pytest.raises(ValueError, match="batch_size"):
+        learner.tell(*small)
+    learner.tell(*kinematic_batch(learner, target, size))
+    assert learner.reuse_weights.shape == (20 + size,)
+
+
+def test_reuse_off_keeps_no_past_and_asks_for_full_batches():
+    learner = ilqg_rs.Learner(np.zeros(2), horizon=1, n_samples=20, step_rule="gps", seed=5, reuse=0.0)
+    learner.tell(*kinematic_batch(learner, np.ones(2), 20))
+    assert learner.batch_size == 20 and learner.reuse_weights.shape == (0,)
+
+
+def test_the_past_is_saved_and_the_run_continues_identically(tmp_path):
+    target = np.array([0.4, -0.3])
+    learner = ilqg_rs.Learner(np.zeros(2), horizon=1, n_samples=20, step_rule="gps", seed=6, reuse=1.0)
+    learner.tell(*kinematic_batch(learner, target, 20))
+    copy = pickle.loads(pickle.dumps(learner))
+    learner.save(tmp_path / "learner.json")
+    loaded = ilqg_rs.Learner.load(tmp_path / "learner.json")
+    assert copy == learner == loaded
+    np.testing.assert_array_equal(copy.reuse_weights, learner.reuse_weights)
+    for other in (copy, loaded):
+        other.tell(*kinematic_batch(other, target, other.batch_size))
+    learner.tell(*kinematic_batch(learner, target, learner.batch_size))
+    assert copy == learner == loaded
+
+
+def true_final_distance(situation, controller):
+    exact = IiwaPositioning.situation(situation, n_threads=1)
+    return float(exact.rollouts(controller, np.zeros((1, 1, 7))).true_distances[0, -1])
+
+
+@pytest.mark.parametrize("situation", ["S", "R"])
+def test_reuse_reaches_the_target_with_smaller_batches(situation):
+    env = IiwaPositioning.situation(situation, n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    assert learner.reuse == 1.0
+    history = ilqg_rs.learn(env, learner, progress=False)
+    assert history.converged and history.final_distance < 0.1
+    assert true_final_distance(situation, learner.controller) < 0.1
+    sizes = [row["batch_size"] for row in history.rows]
+    assert sizes[0] == 9 and all(learner.min_samples <= s <= 9 for s in sizes)
+
+
+def test_reuse_under_arm_like_noise_is_confirmed_and_true():
+    env = IiwaPositioning.situation("R", noise=MeasurementNoise.arm_like(), noise_seed=3, n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=3)
+    history = ilqg_rs.learn(env, learner, progress=False)
+    assert history.converged and history.rows[-1]["confirmed"]
+    assert true_final_distance("R", learner.controller) < 0.1
+    assert all(learner.min_samples <= row["batch_size"] <= 9 for row in history.rows)
+
+
+def test_reused_samples_from_other_starts_lend_the_start_no_influence():
+    # Staying where the last rollout ended, the starts of reused samples spread over tens of
+    # degrees; the start's columns are kept only when the new batch alone determines them, so
+    # the kinematic arm's controller keeps no feedback on the start and works from x0 too.
+    env = IiwaPositioning.situation("R", n_threads=1, between_rollouts="stay")
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    history = ilqg_rs.learn(env, learner, progress=False, start_tolerance=np.inf)
+    assert history.converged and min(row["batch_size"] for row in history.rows) < 9
+    assert np.abs(learner.controller.K).max() == 0.0
+    assert true_final_distance("R", learner.controller) < 0.1
