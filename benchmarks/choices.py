@@ -37,6 +37,7 @@ TASK_VARIANTS = {
     "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, exploration reset at 100 mm, limits, reuse 1 at 3°)": {},
     "no sample reuse": {"reuse": 0.0},
     "sample reuse, width 1°": {"reuse_width": 1.0},
+    "sample reuse, width 10°": {"reuse_width": 10.0},
     "sample reuse, strength 2": {"reuse": 2.0},
     "N = 8": {"n_samples": 8},
     "N = 10": {"n_samples": 10},

@@ -212,3 +212,15 @@ def test_reused_samples_from_other_starts_lend_the_start_no_influence():
     assert history.converged and min(row["batch_size"] for row in history.rows) < 9
     assert np.abs(learner.controller.K).max() == 0.0
     assert true_final_distance("R", learner.controller) < 0.1
+
+
+def test_a_state_written_before_sample_reuse_loads_with_reuse_off():
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    state = learner.__getstate__()
+    for key in ("reuse", "reuse_width", "min_samples"):
+        del state["config"][key]
+    del state["past"]
+    old = ilqg_rs.Learner.__new__(ilqg_rs.Learner, env.x0)
+    old.__setstate__(state)
+    assert old.reuse == 0.0 and (old.reuse_width, old.min_samples) == (3.0, 3)
