@@ -308,8 +308,10 @@ impl Learner {
 
     fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
         if self.reusing() {
+            // The past keeps tool points for the task model only.
+            let tool_points = tool_points.filter(|_| self.config.cost_model == CostModel::Task);
             let merged = Merged::new(batch, tool_points, &self.past, &self.reuse_weights(), self.config.reuse);
-            let points = tool_points.map(|_| merged.points.as_slice());
+            let points = tool_points.map(|_| merged.samples.points.as_slice());
             return self.fit_batch(&merged.batch(batch)?, points);
         }
         self.fit_batch(batch, tool_points)
@@ -949,8 +951,11 @@ mod tests {
         assert!(matches!(err, CoreError::TooFewSamples { .. }), "{err}");
         let size = learner.batch_size();
         let (s, a, c) = rollout_kinematic(&mut learner, &target, size, true);
-        learner.tell(&Batch::new(size, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+        // Tool points given to a scalar-cost model are ignored, with or without a past.
+        let points = vec![0.0; size * 2 * 3];
+        learner.tell(&Batch::new(size, 1, 2, 2, &s, &a, &c).unwrap(), Some(&points)).unwrap();
         assert_eq!(learner.past.len(), 2);
+        assert!(learner.past.iter().all(|p| p.points.is_empty()));
         // The past survives a round trip through JSON.
         let back = Learner::from_json(&learner.to_json()).unwrap();
         assert_eq!(back, learner);

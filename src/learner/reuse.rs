@@ -96,11 +96,7 @@ pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, w
 /// The new batch followed by the past samples that weigh more than [`NEGLIGIBLE`], as owned
 /// arrays with their weights (1 for the new samples).
 pub struct Merged {
-    pub n_samples: usize,
-    pub states: Vec<f64>,
-    pub actions: Vec<f64>,
-    pub costs: Vec<f64>,
-    pub points: Vec<f64>,
+    pub samples: PastBatch,
     pub weights: Vec<f64>,
 }
 
@@ -108,14 +104,8 @@ impl Merged {
     pub fn new(batch: &Batch, points: Option<&[f64]>, past: &[PastBatch], past_weights: &[f64], strength: f64) -> Self {
         let (horizon, n, m) = (batch.horizon, batch.state_dim, batch.action_dim);
         let point_width = points.map_or(0, |p| p.len() / (batch.n_samples * (horizon + 1)));
-        let mut merged = Self {
-            n_samples: batch.n_samples,
-            states: batch.states.to_vec(),
-            actions: batch.actions.to_vec(),
-            costs: batch.costs.to_vec(),
-            points: points.map(<[f64]>::to_vec).unwrap_or_default(),
-            weights: vec![1.0; batch.n_samples],
-        };
+        let mut samples = PastBatch::of(batch, points);
+        let mut weights = vec![1.0; batch.n_samples];
         let mut w = past_weights.iter();
         for p in past {
             for i in 0..p.n_samples {
@@ -123,18 +113,16 @@ impl Merged {
                 if weight <= NEGLIGIBLE * strength {
                     continue;
                 }
-                merged.n_samples += 1;
-                merged.weights.push(weight);
-                merged.states.extend_from_slice(&p.states[i * (horizon + 1) * n..][..(horizon + 1) * n]);
-                merged.actions.extend_from_slice(&p.actions[i * horizon * m..][..horizon * m]);
-                merged.costs.extend_from_slice(&p.costs[i * (horizon + 1)..][..horizon + 1]);
-                if point_width > 0 {
-                    let row = (horizon + 1) * point_width;
-                    merged.points.extend_from_slice(&p.points[i * row..][..row]);
-                }
+                weights.push(weight);
+                samples.n_samples += 1;
+                samples.states.extend_from_slice(&p.states[i * (horizon + 1) * n..][..(horizon + 1) * n]);
+                samples.actions.extend_from_slice(&p.actions[i * horizon * m..][..horizon * m]);
+                samples.costs.extend_from_slice(&p.costs[i * (horizon + 1)..][..horizon + 1]);
+                let row = (horizon + 1) * point_width;
+                samples.points.extend_from_slice(&p.points[i * row..][..row]);
             }
         }
-        merged
+        Self { samples, weights }
     }
 
     /// The merged batch, borrowed, with its weights.
@@ -142,11 +130,12 @@ impl Merged {
     /// # Errors
     /// As [`Batch::with_weights`] (not for a valid new batch: its weights are 1).
     pub fn batch(&self, like: &Batch) -> Result<Batch<'_>> {
+        let s = &self.samples;
         Batch {
-            n_samples: self.n_samples,
-            states: &self.states,
-            actions: &self.actions,
-            costs: &self.costs,
+            n_samples: s.n_samples,
+            states: &s.states,
+            actions: &s.actions,
+            costs: &s.costs,
             weights: None,
             fresh: like.n_samples,
             ..*like
