@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+import ilqg_rs
 from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning, Rollouts
 
 PAPER_R_COMMAND = np.array([144.266, 25.351, 2.328, -56.812, 5.385, 24.984, 4.754])
@@ -323,3 +324,11 @@ def test_rollout_errors(kinematic):
     broken.k[1, 3] = np.nan
     with pytest.raises(ValueError, match=r"controller.act\(t=1\)"):
         kinematic.rollouts(broken, np.zeros((3, 2, 7)))
+    # The core's own controller: its sizes are checked, its actions trusted (always finite).
+    six = ilqg_rs.LinearGaussian(np.zeros((2, 6, 6)), np.zeros((2, 6)), np.stack([np.eye(6)] * 2))
+    with pytest.raises(ValueError, match=r"controller: expected \(T, 7, 7\)"):
+        kinematic.rollouts(six, np.zeros((3, 2, 6)))
+    core = ilqg_rs.LinearGaussian(np.zeros((2, 7, 7)), np.ones((2, 7)), np.stack([np.eye(7)] * 2))
+    with pytest.raises(ValueError, match="noise"):
+        kinematic.rollouts(core, np.zeros((3, 1, 7)))
+    np.testing.assert_array_equal(kinematic.rollouts(core, np.zeros((2, 2, 7))).states[:, 1:], 1.0)

@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from ilqg_rs._core import LinearGaussian
 from ilqg_rs.envs.noise import MeasurementNoise, NoiseSource
 
 __all__ = [
@@ -125,23 +126,12 @@ def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
     return arr
 
 
-_EYE3 = np.eye(3)
-
-
 def _cross_matrices(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The cross-product matrix ``W`` of the unit ``axis`` (3,) and ``W @ W``, for
-    :func:`_rotation` (computed once per joint)."""
+    """The cross-product matrix ``W`` of the unit ``axis`` (3,) and ``W @ W``: a turn by
+    ``angle`` about the axis is Rodrigues' ``I + sin W + (1 - cos) W^2`` (computed once per
+    joint)."""
     wx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
     return wx, wx @ wx
-
-
-def _rotation(cross: tuple[np.ndarray, np.ndarray], angle: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) about an axis (its :func:`_cross_matrices`) by ``angle``
-    (...) radians: Rodrigues' ``I + sin W + (1 - cos) W^2``."""
-    wx, wx2 = cross
-    s = np.sin(angle)[..., None, None]
-    c = np.cos(angle)[..., None, None]
-    return _EYE3 + s * wx + (1.0 - c) * wx2
 
 
 def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
@@ -193,26 +183,47 @@ class _Chain:
         if missing:
             raise ValueError(f"joint_names: {missing} do not move the site")
         self._ops.append(("fixed", model.site_pos[site_id].copy(), _quat_to_mat(model.site_quat[site_id])))
+        self._compile()
+
+    def _compile(self) -> None:
+        """Folds the fixed offsets and the hinges' anchors into one step per hinge: move by
+        ``rot @ t``, then turn by ``A + sin(q) B + (1 - cos(q)) C`` (Rodrigues' formula with the
+        fixed rotation before it multiplied in), and a last fixed move; a third of the NumPy
+        calls of walking the ops one by one."""
+        t, r = np.zeros(3), np.eye(3)  # the fixed transform pending since the last hinge
+        steps = []
+        for op in self._ops:
+            if op[0] == "fixed":
+                _, offset, fixed_rot = op
+                t, r = t + r @ offset, r @ fixed_rot
+            else:
+                _, i, anchor, (wx, wx2), q0 = op
+                steps.append((t + r @ anchor, r, r @ wx, r @ wx2, i, q0))
+                t, r = -anchor, np.eye(3)
+        self._offsets = [step[0] for step in steps]
+        self._turn_parts = tuple(np.array([step[k] for step in steps]).reshape(len(steps), 3, 3) for k in (1, 2, 3))
+        self._joint_index = np.array([step[4] for step in steps], dtype=np.intp)
+        self._joint_zero = np.array([step[5] for step in steps])
+        self._last = (t, r)
 
     def pose(self, q: np.ndarray):
         """Site pose in the base frame for joint angles ``q`` (..., n) radians.
 
         Returns ``(position (..., 3) metres, rotation (..., 3, 3))``.
         """
-        batch = q.shape[:-1]
-        rot = np.broadcast_to(np.eye(3), (*batch, 3, 3))
-        pos = np.zeros((*batch, 3))
-        for op in self._ops:
-            if op[0] == "fixed":
-                _, offset, fixed_rot = op
-                pos = pos + rot @ offset
-                rot = rot @ fixed_rot
-            else:
-                _, i, anchor, cross, q0 = op
-                anchor_world = pos + rot @ anchor
-                rot = rot @ _rotation(cross, q[..., i] - q0)
-                pos = anchor_world - rot @ anchor
-        return pos, rot
+        angles = q[..., self._joint_index] - self._joint_zero
+        a, b, c = self._turn_parts
+        # Every hinge's turn at once, (..., hinges, 3, 3).
+        turns = a + np.sin(angles)[..., None, None] * b + (1.0 - np.cos(angles))[..., None, None] * c
+        offset, last = self._last
+        if not self._offsets:
+            batch = q.shape[:-1]
+            return np.broadcast_to(offset, (*batch, 3)).copy(), np.broadcast_to(last, (*batch, 3, 3)).copy()
+        pos, rot = self._offsets[0] + np.zeros((*q.shape[:-1], 3)), turns[..., 0, :, :]
+        for k in range(1, len(self._offsets)):
+            pos = pos + rot @ self._offsets[k]
+            rot = rot @ turns[..., k, :, :]
+        return pos + rot @ offset, rot @ last
 
 
 class IiwaPositioning:
@@ -510,15 +521,24 @@ class IiwaPositioning:
         current state is left untouched.
         """
         n, m = self.state_dim, self.action_dim
-        gains = np.asarray(controller.K)
-        if gains.ndim != 3 or gains.shape[1:] != (m, n) or gains.shape[0] < 1:
-            raise ValueError(f"controller.K: expected shape (T, {m}, {n}), got {gains.shape}")
-        horizon = gains.shape[0]
-        for attr, shape in (("k", (horizon, m)), ("cov", (horizon, m, m))):
-            if np.shape(getattr(controller, attr)) != shape:
+        trusted = isinstance(controller, LinearGaussian)
+        if trusted:
+            # The core's controller knows its sizes and never acts with NaN/Inf.
+            horizon = controller.horizon
+            if (controller.action_dim, controller.state_dim) != (m, n):
                 raise ValueError(
-                    f"controller.{attr}: expected shape {shape}, got {np.shape(getattr(controller, attr))}"
+                    f"controller: expected (T, {m}, {n}), got (T, {controller.action_dim}, {controller.state_dim})"
                 )
+        else:
+            gains = np.asarray(controller.K)
+            if gains.ndim != 3 or gains.shape[1:] != (m, n) or gains.shape[0] < 1:
+                raise ValueError(f"controller.K: expected shape (T, {m}, {n}), got {gains.shape}")
+            horizon = gains.shape[0]
+            for attr, shape in (("k", (horizon, m)), ("cov", (horizon, m, m))):
+                if np.shape(getattr(controller, attr)) != shape:
+                    raise ValueError(
+                        f"controller.{attr}: expected shape {shape}, got {np.shape(getattr(controller, attr))}"
+                    )
         noise = _finite_array("noise", noise, (None, horizon, m))
         batch = noise.shape[0]
         if batch < 1:
@@ -527,7 +547,7 @@ class IiwaPositioning:
         if self.between_rollouts == "return":
             true0 = self._noise.start(self.x0, batch)
             sim = np.array([self._rest_state(x) for x in true0]) if self.mode == "physics" else None
-            parts = [self._simulate(controller, noise, true0, sim)]
+            parts = [self._simulate(controller, noise, true0, sim, trusted)]
             previous_end = np.concatenate([self._pose[None], parts[0][0][:-1, -1]])
             self._pose = parts[0][0][-1, -1].copy()
             back = self.move_duration(previous_end, self.x0)
@@ -536,7 +556,7 @@ class IiwaPositioning:
             parts = []
             for i in range(batch):
                 sim = self._state[None] if self.mode == "physics" else None
-                parts.append(self._simulate(controller, noise[i : i + 1], self._true[None], sim))
+                parts.append(self._simulate(controller, noise[i : i + 1], self._true[None], sim, trusted))
                 self._true = self._pose = parts[-1][0][0, -1].copy()
                 if self.mode == "physics":
                     self._state = parts[-1][3][0]
@@ -557,10 +577,10 @@ class IiwaPositioning:
             durations=durations,
         )
 
-    def _simulate(self, controller, noise: np.ndarray, true0: np.ndarray, sim: np.ndarray | None):
+    def _simulate(self, controller, noise: np.ndarray, true0: np.ndarray, sim: np.ndarray | None, trusted: bool):
         """``N`` rollouts from the true starts ``true0`` (N, n) (physics: their simulation
-        states ``sim``); the controller acts on the measured joints. Returns ``(true (N, T+1,
-        n), measured (N, T+1, n), actions (N, T, m), sim)``."""
+        states ``sim``); the controller acts on the measured joints (its actions checked unless
+        ``trusted``). Returns ``(true (N, T+1, n), measured (N, T+1, n), actions (N, T, m), sim)``."""
         batch, horizon, m = noise.shape
         true = np.empty((batch, horizon + 1, self.state_dim))
         measured = np.empty_like(true)
@@ -569,7 +589,7 @@ class IiwaPositioning:
         measured[:, 0] = self._noise.joints(true0)
         for t in range(horizon):
             u = controller.act(t, np.ascontiguousarray(measured[:, t]), np.ascontiguousarray(noise[:, t]))
-            actions[:, t] = _finite_array(f"controller.act(t={t}) output", u, (batch, m))
+            actions[:, t] = u if trusted else _finite_array(f"controller.act(t={t}) output", u, (batch, m))
             command = self._noise.reached(actions[:, t])
             if self.mode == "kinematic":
                 true[:, t + 1] = command
