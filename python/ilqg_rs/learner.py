@@ -71,7 +71,7 @@ class Learner(_core.Learner):
     step_rule="line_search", cost_model="state", seed=None, u0=None, ridge=1e-6, psd=True,
     margin=0.0, line_search_factors=None, line_search_grow=None, score="final", targets=None,
     v=0.1, alpha=1e-7, exploration_distance=100.0, bounds=None, bound_margin=1.0,
-    envelope=None)``
+    envelope=None, reuse=None, reuse_width=None, min_samples=None)``
 
     Args:
         x0: the start state ``(n,)`` (degrees for the iiwa).
@@ -101,10 +101,17 @@ class Learner(_core.Learner):
         envelope: an ``ilqg_rs.SafetyEnvelope``: every controller the learner hands out
             (``controller``, ``candidates``) applies it in ``act``, and the mean commands stay
             inside its box (``max_step`` and ``max_distance`` too) at each step.
+        reuse, reuse_width, min_samples: sample reuse: the last 8 batches join every fit, a
+            past sample weighing ``reuse * exp(-rho / (2 reuse_width^2))`` (rho: the squared
+            distance of its actions from the current controller's, in action units), and the
+            next batch needs only ``batch_size`` samples (at least ``min_samples``). None takes
+            the recommended values (``reuse`` 1 for ``"task"``, 0 = off otherwise; width 3;
+            3 samples).
 
     Protocol (``ilqg_rs.learn`` runs it for you):
 
-    1. roll out ``learner.controller`` ``N`` times with noise ``learner.sample_noise()``
+    1. roll out ``learner.controller`` ``N = learner.batch_size`` times with noise
+       ``learner.sample_noise()``
        ``(N, T, m)`` and call ``learner.tell(states (N, T+1, n), actions (N, T, m),
        costs (N, T+1))`` (the task model also takes ``tool_points (N, T+1, P, 3)``);
     2. with ``step_rule="line_search"``, run ``learner.candidates`` once each without noise,
