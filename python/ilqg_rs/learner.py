@@ -111,9 +111,9 @@ class Learner(_core.Learner):
     Protocol (``ilqg_rs.learn`` runs it for you):
 
     1. roll out ``learner.controller`` ``N = learner.batch_size`` times with noise
-       ``learner.sample_noise()``
-       ``(N, T, m)`` and call ``learner.tell(states (N, T+1, n), actions (N, T, m),
-       costs (N, T+1))`` (the task model also takes ``tool_points (N, T+1, P, 3)``);
+       ``learner.sample_noise()`` ``(N, T, m)`` and call ``learner.tell(states (N, T+1, n),
+       actions (N, T, m), costs (N, T+1))`` (the task model also takes ``tool_points
+       (N, T+1, P, 3)``);
     2. with ``step_rule="line_search"``, run ``learner.candidates`` once each without noise,
        in order, until ``learner.evaluation_complete(costs)`` says enough, and call
        ``learner.evaluate(costs (C, T+1))`` (the task model also takes their ``states`` and
