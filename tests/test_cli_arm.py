@@ -78,6 +78,7 @@ def test_dry_run_prints_the_envelope_first_commands_and_predicted_motion_time_an
     assert server.moves == [] and not any(c.startswith(("jp_", "doPTP")) for c in server.commands)
     found = re.search(r"predicted motion time of the next batch: (\S+) s in (\d+) moves", done.stdout)
     assert found and "override 25 %" in done.stdout
+    assert "N = 9 (next batch 9, sample reuse 1)" in done.stdout
     # the same prediction, computed here: N rollouts of a move back to x0 and T = 1 move out
     limits = fake_arm().joint_limits
     envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + 5, limits[:, 1] - 5, max_step=60.0, center=X0, max_distance=90.0)

@@ -391,7 +391,8 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
     print("safety envelope (every command is clipped into it before it is sent):")
     print(_envelope_table(envelope, x0))
     print(
-        f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples}, "
+        f"learner: cost model '{learner.cost_model}', T = {learner.horizon}, N = {learner.n_samples} "
+        f"(next batch {learner_now.batch_size}, sample reuse {learner.reuse:g}), "
         f"cov_ini = {learner.cov_ini} deg^2, epsilon = {learner.epsilon_ini:g}, seed {learner.seed}"
     )
     noise = copy.deepcopy(learner_now).sample_noise()
