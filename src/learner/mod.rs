@@ -22,7 +22,9 @@
 //!   first when `eps < epsilon_ini`), keep the candidate with the lowest noise-free score (final
 //!   cost by default, or the summed cost) if it beats the current controller's by more than
 //!   `margin`; otherwise keep the controller, divide eps by 256 and sample again. No batch is
-//!   thrown away.
+//!   thrown away. The kept candidate's epsilon is the next one; when the current controller is
+//!   measured afresh each iteration (noisy measurements), at least [`NOISY_SHRINK`] of the
+//!   last.
 
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -53,6 +55,11 @@ pub use task::Reference;
 /// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
 /// changes. Version 2 added the safety envelope; version 1 states (no envelope) are still read.
 pub const STATE_VERSION: u32 = 2;
+
+/// With noisy measurements, the most an accepted step shrinks epsilon by (measured on the iiwa
+/// under arm-like noise: the scalar-cost model's runs of situation R reach 0.1 mm in 39 of 40
+/// runs instead of 35; 1/2 is worse, and the task model's candidates never shrink it more).
+pub const NOISY_SHRINK: f64 = 0.25;
 
 /// One candidate of the line search.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -92,6 +99,10 @@ struct GpsMemory {
 struct Pending {
     /// Whether the first controller to evaluate is the current one (its cost is not known yet).
     with_baseline: bool,
+    /// Whether the current controller is measured afresh because the measurements are noisy
+    /// ([`Learner::remeasure_baseline`]): the choice between candidates is then partly the noise's.
+    #[serde(default)]
+    remeasured: bool,
     candidates: Vec<Candidate>,
     batch_cost: f64,
     batch_size: usize,
@@ -418,6 +429,7 @@ impl Learner {
         }
         let pending = Pending {
             with_baseline: self.baseline_cost.is_none(),
+            remeasured: self.baseline_cost.is_none() && self.iteration > 0,
             candidates,
             batch_cost,
             batch_size: batch.n_samples,
@@ -482,6 +494,11 @@ impl Learner {
                 let chosen = pending.candidates[i].clone();
                 self.controller = chosen.controller;
                 self.epsilon = chosen.epsilon;
+                if pending.remeasured {
+                    // Noisy scores often rank a small step first by chance: the bound shrinks
+                    // by at most NOISY_SHRINK per accepted step (the rejection still divides it).
+                    self.epsilon = self.epsilon.max(NOISY_SHRINK * epsilon_before);
+                }
                 let message =
                     format!("accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
                 (true, chosen.eta, chosen.kl, cost, message)
@@ -917,6 +934,38 @@ mod tests {
             reuse_width: 3.0,
             min_samples: 3,
         }
+    }
+
+    #[test]
+    fn a_remeasured_line_search_shrinks_epsilon_by_at_most_noisy_shrink() {
+        let target = DVector::from_vec(vec![3.0, -2.0]);
+        let mut cfg = config(StepRule::LineSearch);
+        cfg.search_factors = vec![1.0, 1.0 / 64.0];
+        cfg.search_grow = 1.0;
+        let mut epsilons = Vec::new();
+        for remeasure in [false, true] {
+            let mut learner = Learner::new(cfg.clone()).unwrap();
+            let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+            learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+            // Baseline, eps, eps/64: the first candidate wins.
+            learner.evaluate(&[0.0, 10.0, 0.0, 5.0, 0.0, 9.0], 3, None).unwrap();
+            assert_eq!(learner.epsilon(), 10.0);
+            if remeasure {
+                learner.remeasure_baseline().unwrap();
+            }
+            let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+            learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+            let count = learner.candidates().len();
+            assert_eq!(count, 2 + remeasure as usize, "the bound must be active for both epsilons");
+            // The smallest step scores best.
+            let mut costs = vec![0.0, 5.0, 0.0, 4.0, 0.0, 1.0];
+            if !remeasure {
+                costs.drain(..2);
+            }
+            learner.evaluate(&costs, count, None).unwrap();
+            epsilons.push(learner.epsilon());
+        }
+        assert_eq!(epsilons, vec![10.0 / 64.0, 10.0 * NOISY_SHRINK]);
     }
 
     #[test]
