@@ -22,9 +22,9 @@
 //!   first when `eps < epsilon_ini`), keep the candidate with the lowest noise-free score (final
 //!   cost by default, or the summed cost) if it beats the current controller's by more than
 //!   `margin`; otherwise keep the controller, divide eps by 256 and sample again. No batch is
-//!   thrown away. The kept candidate's epsilon is the next one; when the current controller is
-//!   measured afresh each iteration (noisy measurements), at least [`NOISY_SHRINK`] of the
-//!   last.
+//!   thrown away. The kept candidate's epsilon is the next one. When the current controller is
+//!   measured afresh each iteration (noisy measurements), epsilon shrinks by at most
+//!   [`NOISY_SHRINK`] per iteration, accepted or rejected.
 
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -56,9 +56,11 @@ pub use task::Reference;
 /// changes. Version 2 added the safety envelope; version 1 states (no envelope) are still read.
 pub const STATE_VERSION: u32 = 2;
 
-/// With noisy measurements, the most an accepted step shrinks epsilon by (measured on the iiwa
-/// under arm-like noise: the scalar-cost model's runs of situation R reach 0.1 mm in 39 of 40
-/// runs instead of 35; 1/2 is worse, and the task model's candidates never shrink it more).
+/// With noisy measurements (the current controller measured afresh each iteration), the factor
+/// by which an accepted step shrinks epsilon at most, and by which a rejection shrinks it
+/// (instead of 1/256). Measured on the iiwa under arm-like noise: the scalar-cost model reaches
+/// 0.1 mm in 79 of 80 runs instead of 75, all but that one confirmed; 1/2 is worse; the task
+/// model's own candidates never shrink it more than this.
 pub const NOISY_SHRINK: f64 = 0.25;
 
 /// One candidate of the line search.
@@ -496,7 +498,7 @@ impl Learner {
                 self.epsilon = chosen.epsilon;
                 if pending.remeasured {
                     // Noisy scores often rank a small step first by chance: the bound shrinks
-                    // by at most NOISY_SHRINK per accepted step (the rejection still divides it).
+                    // by at most NOISY_SHRINK per accepted step.
                     self.epsilon = self.epsilon.max(NOISY_SHRINK * epsilon_before);
                 }
                 let message =
@@ -504,8 +506,10 @@ impl Learner {
                 (true, chosen.eta, chosen.kl, cost, message)
             }
             None => {
-                // Below the KL's rounding noise a smaller bound changes nothing.
-                self.epsilon = (self.epsilon / 256.0).max(crate::eta::KL_NOISE);
+                // Below the KL's rounding noise a smaller bound changes nothing. With noisy
+                // scores a rejection is weak evidence against the step size: NOISY_SHRINK.
+                let shrink = if pending.remeasured { NOISY_SHRINK } else { 1.0 / 256.0 };
+                self.epsilon = (self.epsilon * shrink).max(crate::eta::KL_NOISE);
                 let message = format!(
                     "no candidate beats the noise-free score {baseline:.6e}: epsilon {epsilon_before:.3e} -> {:.3e}",
                     self.epsilon
@@ -966,6 +970,27 @@ mod tests {
             epsilons.push(learner.epsilon());
         }
         assert_eq!(epsilons, vec![10.0 / 64.0, 10.0 * NOISY_SHRINK]);
+        // A rejection: 1/256, or NOISY_SHRINK when remeasured.
+        for remeasure in [false, true] {
+            let mut learner = Learner::new(cfg.clone()).unwrap();
+            let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+            learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+            learner.evaluate(&[0.0, 10.0, 0.0, 5.0, 0.0, 9.0], 3, None).unwrap();
+            if remeasure {
+                learner.remeasure_baseline().unwrap();
+            }
+            let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+            learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
+            let count = learner.candidates().len();
+            let mut costs = vec![0.0, 1.0, 0.0, 6.0, 0.0, 7.0];
+            if !remeasure {
+                costs.drain(..2);
+            }
+            let update = learner.evaluate(&costs, count, None).unwrap();
+            assert_eq!(update.accepted, Some(false));
+            let expected = if remeasure { 10.0 * NOISY_SHRINK } else { 10.0 / 256.0 };
+            assert_eq!(learner.epsilon(), expected);
+        }
     }
 
     #[test]
