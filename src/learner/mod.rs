@@ -101,10 +101,6 @@ struct GpsMemory {
 struct Pending {
     /// Whether the first controller to evaluate is the current one (its cost is not known yet).
     with_baseline: bool,
-    /// Whether the current controller is measured afresh because the measurements are noisy
-    /// ([`Learner::remeasure_baseline`]): the choice between candidates is then partly the noise's.
-    #[serde(default)]
-    remeasured: bool,
     candidates: Vec<Candidate>,
     batch_cost: f64,
     batch_size: usize,
@@ -271,7 +267,8 @@ impl Learner {
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
             return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
         }
-        let needed = self.batch_size();
+        let past_weights = self.reuse_weights();
+        let needed = self.batch_size_for(&past_weights);
         if self.reusing() && batch.n_samples < needed {
             return Err(CoreError::TooFewSamples {
                 what: "the batch (batch_size counts the weight of the reused samples)".into(),
@@ -280,9 +277,9 @@ impl Learner {
             });
         }
         let update = match self.config.step_rule {
-            StepRule::Paper => self.tell_paper(batch, tool_points),
-            StepRule::Gps => self.tell_gps(batch, tool_points),
-            StepRule::LineSearch => self.tell_line_search(batch, tool_points),
+            StepRule::Paper => self.tell_paper(batch, tool_points, &past_weights),
+            StepRule::Gps => self.tell_gps(batch, tool_points, &past_weights),
+            StepRule::LineSearch => self.tell_line_search(batch, tool_points, &past_weights),
         }?;
         if self.config.reuse > 0.0 {
             if self.past.len() == reuse::MEMORY {
@@ -310,20 +307,27 @@ impl Learner {
     /// How many new samples the next batch needs: `n_samples`, less the whole part of the
     /// reused samples' total weight, but at least `min_samples`.
     pub fn batch_size(&self) -> usize {
+        self.batch_size_for(&self.reuse_weights())
+    }
+
+    /// [`Learner::batch_size`] given the past samples' weights.
+    fn batch_size_for(&self, past_weights: &[f64]) -> usize {
         let n = self.config.n_samples;
         if !self.reusing() {
             return n;
         }
-        let prior: f64 = self.reuse_weights().iter().sum();
+        let prior: f64 = past_weights.iter().sum();
         // Float-to-int casts saturate; the weight is finite and >= 0.
         n.saturating_sub(prior.floor() as usize).max(self.config.min_samples).min(n)
     }
 
-    fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
+    /// Fits on the batch and, with sample reuse, the past samples of `past_weights`
+    /// ([`Learner::reuse_weights`]).
+    fn fit(&self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Fit> {
         if self.reusing() {
             // The past keeps tool points for the task model only.
             let tool_points = tool_points.filter(|_| self.config.cost_model == CostModel::Task);
-            let merged = Merged::new(batch, tool_points, &self.past, &self.reuse_weights(), self.config.reuse);
+            let merged = Merged::new(batch, tool_points, &self.past, past_weights, self.config.reuse);
             let points = tool_points.map(|_| merged.samples.points.as_slice());
             return self.fit_batch(&merged.batch(batch)?, points);
         }
@@ -353,7 +357,7 @@ impl Learner {
         solve_within_bounds(&self.config, &mut Searches::new(search), self.epsilon)
     }
 
-    fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
+    fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
         let batch_cost = batch.mean_total_cost()?;
         let epsilon_before = self.epsilon;
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
@@ -370,7 +374,7 @@ impl Learner {
             self.accepted.as_mut().expect("checked above").step_kl = sol.kl;
             return Ok(self.finish_step(sol, false, epsilon, batch_cost, batch.n_samples, Vec::new(), message));
         }
-        let fitted = self.fit(batch, tool_points)?;
+        let fitted = self.fit(batch, tool_points, past_weights)?;
         let sol = self.step_from(&fitted.model)?;
         self.accepted =
             Some(Accepted { model: fitted.model, sampler: self.controller.clone(), batch_cost, step_kl: sol.kl });
@@ -378,7 +382,7 @@ impl Learner {
         Ok(self.finish_step(sol, true, epsilon, batch_cost, batch.n_samples, fitted.cost_r2, String::new()))
     }
 
-    fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
+    fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
         let batch_cost = batch.mean_total_cost()?;
         let mut message = String::new();
         if let Some(mem) = &self.gps {
@@ -391,7 +395,7 @@ impl Learner {
             message = format!("predicted {predicted:.4e}, actual {actual:.4e}: epsilon x{multiplier:.3}");
             self.epsilon = epsilon;
         }
-        let fitted = self.fit(batch, tool_points)?;
+        let fitted = self.fit(batch, tool_points, past_weights)?;
         let sol = self.step_from(&fitted.model)?;
         self.gps = Some(GpsMemory {
             model: fitted.model,
@@ -403,9 +407,9 @@ impl Learner {
         Ok(self.finish_step(sol, true, epsilon, batch_cost, batch.n_samples, fitted.cost_r2, message))
     }
 
-    fn tell_line_search(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
+    fn tell_line_search(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
         let batch_cost = batch.mean_total_cost()?;
-        let fitted = self.fit(batch, tool_points)?;
+        let fitted = self.fit(batch, tool_points, past_weights)?;
         let mut epsilons = Vec::with_capacity(self.config.search_factors.len() + 1);
         if self.epsilon < self.config.epsilon_ini && self.config.search_grow > 1.0 {
             epsilons.push((self.config.search_grow * self.epsilon).min(self.config.epsilon_ini));
@@ -431,7 +435,6 @@ impl Learner {
         }
         let pending = Pending {
             with_baseline: self.baseline_cost.is_none(),
-            remeasured: self.baseline_cost.is_none() && self.iteration > 0,
             candidates,
             batch_cost,
             batch_size: batch.n_samples,
@@ -491,12 +494,16 @@ impl Learner {
             .filter(|(_, &cost)| cost < baseline - self.config.margin)
             .min_by(|a, b| a.1.total_cmp(b.1));
         let epsilon_before = self.epsilon;
+        // After the first iteration the baseline is unknown only when it was measured afresh
+        // because the measurements are noisy (remeasure_baseline): the candidates' ranking is
+        // then partly the noise's.
+        let remeasured = pending.with_baseline && self.iteration > 0;
         let (accepted, eta, kl, kept_cost, message) = match best {
             Some((i, &cost)) => {
                 let chosen = pending.candidates[i].clone();
                 self.controller = chosen.controller;
                 self.epsilon = chosen.epsilon;
-                if pending.remeasured {
+                if remeasured {
                     // Noisy scores often rank a small step first by chance: the bound shrinks
                     // by at most NOISY_SHRINK per accepted step.
                     self.epsilon = self.epsilon.max(NOISY_SHRINK * epsilon_before);
@@ -508,7 +515,7 @@ impl Learner {
             None => {
                 // Below the KL's rounding noise a smaller bound changes nothing. With noisy
                 // scores a rejection is weak evidence against the step size: NOISY_SHRINK.
-                let shrink = if pending.remeasured { NOISY_SHRINK } else { 1.0 / 256.0 };
+                let shrink = if remeasured { NOISY_SHRINK } else { 1.0 / 256.0 };
                 self.epsilon = (self.epsilon * shrink).max(crate::eta::KL_NOISE);
                 let message = format!(
                     "no candidate beats the noise-free score {baseline:.6e}: epsilon {epsilon_before:.3e} -> {:.3e}",

@@ -158,53 +158,38 @@ class _Chain:
         first = next((i for i, b in enumerate(path) if any(int(model.jnt_bodyid[j]) == b for j in joint_ids)), None)
         if first is None:
             raise ValueError("joint_names: none of the joints is on the path to the site")
-        # ops: ("fixed", pos, rot) or ("hinge", index into q, anchor, the axis's cross matrices, qpos0)
-        self._ops: list = []
+        # One step per hinge: move by ``rot @ offset``, then turn by ``A + sin B + (1 - cos) C``
+        # (Rodrigues' formula with the fixed rotation before the hinge multiplied in); each
+        # body's fixed offset and the hinges' anchors are folded into the offsets, so a pose
+        # costs a third of the NumPy calls of walking the bodies one by one.
+        t, r = np.zeros(3), np.eye(3)  # the fixed transform pending since the last hinge
+        offsets, turn_parts, joint_index, joint_zero = [], [], [], []
         found = set()
         for b in path[first:]:
-            self._ops.append(("fixed", model.body_pos[b].copy(), _quat_to_mat(model.body_quat[b])))
+            t, r = t + r @ model.body_pos[b], r @ _quat_to_mat(model.body_quat[b])
             for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
                 name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
                 if j not in index_of:
                     raise ValueError(f"joint_names: joint {name!r} moves the site but is not listed")
                 if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
                     raise ValueError(f"joint_names: joint {name!r} is not a hinge")
-                self._ops.append(
-                    (
-                        "hinge",
-                        index_of[j],
-                        model.jnt_pos[j].copy(),
-                        _cross_matrices(model.jnt_axis[j].copy()),
-                        float(model.qpos0[model.jnt_qposadr[j]]),
-                    )
-                )
+                anchor = model.jnt_pos[j].copy()
+                wx, wx2 = _cross_matrices(model.jnt_axis[j].copy())
+                offsets.append(t + r @ anchor)
+                turn_parts.append((r, r @ wx, r @ wx2))
+                joint_index.append(index_of[j])
+                joint_zero.append(float(model.qpos0[model.jnt_qposadr[j]]))
+                t, r = -anchor, np.eye(3)
                 found.add(j)
         missing = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids if j not in found]
         if missing:
             raise ValueError(f"joint_names: {missing} do not move the site")
-        self._ops.append(("fixed", model.site_pos[site_id].copy(), _quat_to_mat(model.site_quat[site_id])))
-        self._compile()
-
-    def _compile(self) -> None:
-        """Folds the fixed offsets and the hinges' anchors into one step per hinge: move by
-        ``rot @ t``, then turn by ``A + sin(q) B + (1 - cos(q)) C`` (Rodrigues' formula with the
-        fixed rotation before it multiplied in), and a last fixed move; a third of the NumPy
-        calls of walking the ops one by one."""
-        t, r = np.zeros(3), np.eye(3)  # the fixed transform pending since the last hinge
-        steps = []
-        for op in self._ops:
-            if op[0] == "fixed":
-                _, offset, fixed_rot = op
-                t, r = t + r @ offset, r @ fixed_rot
-            else:
-                _, i, anchor, (wx, wx2), q0 = op
-                steps.append((t + r @ anchor, r, r @ wx, r @ wx2, i, q0))
-                t, r = -anchor, np.eye(3)
-        self._offsets = [step[0] for step in steps]
-        self._turn_parts = tuple(np.array([step[k] for step in steps]).reshape(len(steps), 3, 3) for k in (1, 2, 3))
-        self._joint_index = np.array([step[4] for step in steps], dtype=np.intp)
-        self._joint_zero = np.array([step[5] for step in steps])
-        self._last = (t, r)
+        # The body at `first` has a listed hinge, so there is at least one step.
+        self._offsets = offsets
+        self._turn_parts = tuple(np.array([parts[k] for parts in turn_parts]) for k in range(3))
+        self._joint_index = np.array(joint_index, dtype=np.intp)
+        self._joint_zero = np.array(joint_zero)
+        self._last = (t + r @ model.site_pos[site_id], r @ _quat_to_mat(model.site_quat[site_id]))
 
     def pose(self, q: np.ndarray):
         """Site pose in the base frame for joint angles ``q`` (..., n) radians.
@@ -215,14 +200,11 @@ class _Chain:
         a, b, c = self._turn_parts
         # Every hinge's turn at once, (..., hinges, 3, 3).
         turns = a + np.sin(angles)[..., None, None] * b + (1.0 - np.cos(angles))[..., None, None] * c
-        offset, last = self._last
-        if not self._offsets:
-            batch = q.shape[:-1]
-            return np.broadcast_to(offset, (*batch, 3)).copy(), np.broadcast_to(last, (*batch, 3, 3)).copy()
         pos, rot = self._offsets[0] + np.zeros((*q.shape[:-1], 3)), turns[..., 0, :, :]
         for k in range(1, len(self._offsets)):
             pos = pos + rot @ self._offsets[k]
             rot = rot @ turns[..., k, :, :]
+        offset, last = self._last
         return pos + rot @ offset, rot @ last
 
 
