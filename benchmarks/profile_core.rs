@@ -185,7 +185,7 @@ fn backward_pass(horizon: usize, repeat: usize) {
 fn line_search(horizon: usize, repeat: usize) {
     let inputs = make_inputs(horizon, 2000 + horizon as u64);
     // The method's defaults ("state" model, line search), at this horizon and batch size.
-    let config = Config { horizon, n_samples: N, ..Config::new(inputs.x0.clone(), CostModel::State) };
+    let config = Config { horizon, ..Config::new(inputs.x0.clone(), CostModel::State).with_n_samples(N) };
     let learner = Learner::new(config).expect("learner");
     let batch = inputs.batch();
     for epsilon in [1e4, 10.0] {

@@ -25,3 +25,21 @@ def test_the_core_decides_the_defaults_of_a_learner() -> None:
     assert (state.reuse, state.reuse_width, state.min_samples) == (0.0, 3.0, 3)
     envelope = ilqg_rs.SafetyEnvelope([-5.0] * 3, [5.0] * 3)
     assert ilqg_rs.Learner(x0, envelope=envelope, seed=0).bounds.tolist() == [[-5.0, 5.0]] * 3
+
+
+def test_noisy_measurements_resize_a_recommended_batch_only() -> None:
+    x0 = [1.0, 2.0, 3.0]
+    state = ilqg_rs.Learner(x0, seed=0)
+    state.noisy_measurements = True
+    assert (state.n_samples, state.batch_size) == (60, 60)
+    state.noisy_measurements = False
+    assert state.n_samples == 40
+    assert ilqg_rs.Learner(x0, seed=0, noisy_measurements=True).n_samples == 60
+    assert ilqg_rs.Learner(x0, seed=0, n_samples=40, noisy_measurements=True).n_samples == 40
+    task = ilqg_rs.Learner(x0, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=0, noisy_measurements=True)
+    assert task.n_samples == 9
+    # The flag and the recommendation travel with the learner.
+    copy = ilqg_rs.Learner.__new__(ilqg_rs.Learner, [0.0])
+    copy.__setstate__(state.__getstate__())
+    copy.noisy_measurements = True
+    assert copy.n_samples == 60

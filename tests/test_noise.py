@@ -192,6 +192,36 @@ def test_learning_on_arm_like_noise_is_truly_within_the_tolerance(situation):
     assert history.rollouts == sum(row["rollouts"] for row in history.rows)
 
 
+def test_a_noisy_environment_gets_the_noisy_batch_of_the_scalar_models():
+    # learn tells the learner its measurements are noisy; a batch size left to the
+    # recommendation follows (60 for the scalar cost fit's 36 parameters), a given one stays.
+    noisy = IiwaPositioning.situation("R", noise=ARM_LIKE, noise_seed=3)
+    exact = IiwaPositioning.situation("R")
+    for env, given, expected in ((noisy, None, 60), (exact, None, 40), (noisy, 40, 40)):
+        learner = ilqg_rs.Learner(env.x0, seed=0, n_samples=given)
+        assert (learner.noisy_measurements, learner.n_samples) == (False, given or 40)
+        history = ilqg_rs.learn(env, learner, progress=False, max_iterations=1)
+        assert learner.noisy_measurements is (env is noisy)
+        assert history.settings["n_samples"] == expected == history.rows[0]["batch_size"]
+    # confirm=True treats an exact environment's measurements as noisy too.
+    learner = ilqg_rs.Learner(exact.x0, seed=0)
+    ilqg_rs.learn(exact, learner, progress=False, max_iterations=1, confirm=True)
+    assert (learner.noisy_measurements, learner.n_samples) == (True, 60)
+
+
+@pytest.mark.slow
+def test_the_scalar_model_on_arm_like_noise_reaches_the_tolerance_truly():
+    # With 40 samples (4 degrees of freedom left to the 36-parameter cost fit) this seed stalled
+    # at 0.22 mm for its last 8 iterations; the noisy batch of 60 reaches 0.1 mm in 6.
+    env = IiwaPositioning.situation("R", mode="physics", noise=ARM_LIKE, noise_seed=1005, n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, seed=5)
+    history = ilqg_rs.learn(env, learner, progress=False)
+    assert history.converged and history.rows[-1]["confirmations"] >= 3
+    exact = IiwaPositioning.situation("R", mode="physics", n_threads=1)
+    zeros = np.zeros((1, learner.horizon, learner.action_dim))
+    assert float(exact.rollouts(learner.controller, zeros).true_distances[0, -1]) < 0.1
+
+
 def test_learning_on_noise_is_deterministic_under_its_seeds():
     def run():
         env = IiwaPositioning.situation("S", noise=ARM_LIKE, noise_seed=2)

@@ -408,7 +408,8 @@ class Learner:
         horizon: T >= 1; None for the cost model's recommended value (3 for
             "state"/"state_action", 1 for "task").
         n_samples: N >= 2 rollouts per batch; None for the recommended value (40, or 9 for
-            "task").
+            "task"; 60 for "state"/"state_action" on noisy measurements, see
+            ``noisy_measurements``).
         cov_ini: the initial exploration covariance ``cov_ini * I`` (> 0).
         epsilon: the initial KL bound epsilon_ini (> 0).
         step_rule: how epsilon adapts: "paper" (reject a worse batch, halve epsilon),
@@ -461,6 +462,9 @@ class Learner:
             iiwa), the distance over which the model stays linear (> 0); None for 3.
         min_samples: sample reuse: the fewest new samples per batch (>= 2; at most
             ``n_samples`` are asked for); None for 3.
+        noisy_measurements: whether the costs and states told are noisy measurements
+            (``ilqg_rs.learn`` sets it for an environment that does not declare exact ones);
+            a recommended ``n_samples`` follows it.
 
     Raises:
         ValueError: an out-of-range setting, an unknown name, a wrong shape or NaN/Inf,
@@ -505,6 +509,7 @@ class Learner:
         reuse: float | None = None,
         reuse_width: float | None = None,
         min_samples: int | None = None,
+        noisy_measurements: bool = False,
     ) -> Self: ...
     @property
     def controller(self) -> LinearGaussian:
@@ -550,6 +555,13 @@ class Learner:
     @property
     def min_samples(self) -> int:
         """Sample reuse: the fewest new samples per batch."""
+    @property
+    def noisy_measurements(self) -> bool:
+        """Whether the measurements are noisy (``learn`` sets it for an environment that does
+        not declare exact ones); setting it resizes a recommended ``n_samples`` (40 -> 60 for
+        the scalar cost models) from the next batch on."""
+    @noisy_measurements.setter
+    def noisy_measurements(self, noisy: bool) -> None: ...
     @property
     def batch_size(self) -> int:
         """How many rollouts the next batch needs: ``n_samples``, fewer while reused samples

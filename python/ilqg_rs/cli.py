@@ -299,6 +299,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
 
     import ilqg_rs
     from ilqg_rs.arm import ArmError, ArmStartMismatch, KstArm
+    from ilqg_rs.environment import declares_exact_measurements
     from ilqg_rs.loop import bounds_from_environment, run_settings
     from ilqg_rs.runlog import RunLogLocked, check_log
 
@@ -321,6 +322,8 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
 
     def learner_for(x0: Any, envelope: Any) -> tuple[Any, dict[str, Any]]:
         options: dict[str, Any] = {"targets": arm.target_points} if args.cost_model == "task" else {}
+        # The arm's measurements are noisy: the batch is the one learn will ask for.
+        options["noisy_measurements"] = not declares_exact_measurements(arm)
         learner = ilqg_rs.Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=envelope, **options)
         bounds_from_environment(learner, arm)
         return learner, run_settings(learner)

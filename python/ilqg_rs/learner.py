@@ -71,12 +71,13 @@ class Learner(_core.Learner):
     step_rule="line_search", cost_model="state", seed=None, u0=None, ridge=1e-6, psd=True,
     margin=0.0, line_search_factors=None, line_search_grow=None, score="final", targets=None,
     v=0.1, alpha=1e-7, exploration_distance=100.0, bounds=None, bound_margin=1.0,
-    envelope=None, reuse=None, reuse_width=None, min_samples=None)``
+    envelope=None, reuse=None, reuse_width=None, min_samples=None, noisy_measurements=False)``
 
     Args:
         x0: the start state ``(n,)`` (degrees for the iiwa).
         horizon, n_samples: ``T`` and ``N``; None takes the recommended values of the cost model
-            (``"state"``/``"state_action"``: T = 3, N = 40; ``"task"``: T = 1, N = 9).
+            (``"state"``/``"state_action"``: T = 3, N = 40, or N = 60 on noisy measurements;
+            ``"task"``: T = 1, N = 9).
         cov_ini: the initial exploration variance ``S_t = cov_ini I`` (degrees²).
         epsilon: the initial KL bound.
         step_rule: ``"line_search"`` (default, measured best), ``"paper"`` or ``"gps"``.
@@ -107,6 +108,9 @@ class Learner(_core.Learner):
             next batch needs only ``batch_size`` samples (at least ``min_samples``). None takes
             the recommended values (``reuse`` 1 for ``"task"``, 0 = off otherwise; width 3;
             3 samples).
+        noisy_measurements: the costs and states told are noisy measurements (``ilqg_rs.learn``
+            sets it for an environment that does not declare exact ones): a recommended
+            ``n_samples`` is then the one for noisy measurements. A settable property too.
 
     Protocol (``ilqg_rs.learn`` runs it for you):
 

@@ -81,6 +81,10 @@ def learn(
     ``exact_measurements = True`` (the simulation without a noise model) needs no repeat;
     ``confirm=True`` always repeats, ``False`` never (one measurement decides). :mod:`ilqg_rs.confirm` has the rule.
 
+    Measurements not declared exact (or ``confirm=True``) are noisy ones: the learner is told so
+    (``learner.noisy_measurements = True``), and a batch size it was left to recommend grows to
+    the one for noisy measurements (the scalar cost models: 60 instead of 40).
+
     Measured starts may differ from ``learner.x0`` (a real arm does not return exactly to the
     same pose; its encoders are noisy): every rollout's measured start must lie within
     ``start_tolerance`` of ``x0`` in every coordinate (the state's units: degrees for the
@@ -111,6 +115,8 @@ def learn(
     _check_arguments(env, learner, tolerance, max_iterations)
     confirmation = _ConfirmationRule.of(env, confirm, confidence, max_confirmations)
     start_tolerance = _check_start_tolerance(start_tolerance)
+    if not confirmation.exact:
+        learner.noisy_measurements = True
     if bounds_from_env:
         bounds_from_environment(learner, env)
     v, alpha = cost_settings(learner, v, alpha)

@@ -127,6 +127,8 @@ pub const SEARCH_FACTORS: [f64; 4] = [1.0, 0.25, 0.0625, 0.015625];
 pub struct Recommended {
     pub horizon: usize,
     pub n_samples: usize,
+    /// The batch size on noisy measurements.
+    pub noisy_n_samples: usize,
     pub search_factors: Vec<f64>,
     pub search_grow: f64,
     /// The sample-reuse strength (0: off).
@@ -138,19 +140,27 @@ pub struct Recommended {
 /// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
 /// Sample reuse is on for the task model (fewer rollouts, most under measurement noise) and
 /// off for the scalar fits (their quadratic cost fit, from samples of other iterations, missed
-/// the tolerance more often).
+/// the tolerance more often). On noisy measurements the scalar fits take N = 60: with 40
+/// samples their 36 parameters leave 4 degrees of freedom, and near the target the fit follows
+/// the noise of the measured costs (the run stalls a few tenths of a millimetre away).
 pub fn recommended(cost_model: CostModel) -> Recommended {
     match cost_model {
         CostModel::State | CostModel::StateAction => Recommended {
             horizon: 3,
             n_samples: 40,
+            noisy_n_samples: 60,
             search_factors: SEARCH_FACTORS.to_vec(),
             search_grow: 4.0,
             reuse: 0.0,
         },
-        CostModel::Task => {
-            Recommended { horizon: 1, n_samples: 9, search_factors: vec![1.0, 0.25], search_grow: 8.0, reuse: 1.0 }
-        }
+        CostModel::Task => Recommended {
+            horizon: 1,
+            n_samples: 9,
+            noisy_n_samples: 9,
+            search_factors: vec![1.0, 0.25],
+            search_grow: 8.0,
+            reuse: 1.0,
+        },
     }
 }
 
@@ -221,6 +231,14 @@ pub struct Config {
     /// at most `n_samples`).
     #[serde(default = "default_min_samples")]
     pub min_samples: usize,
+    /// Whether the measurements are noisy (`ilqg_rs.learn` says so for an environment that
+    /// does not declare exact ones); with `n_samples_recommended`, it picks the batch size.
+    #[serde(default)]
+    pub noisy_measurements: bool,
+    /// Whether `n_samples` is the cost model's recommendation (for the measurements) rather
+    /// than a size of the user's; states written before it keep their size.
+    #[serde(default)]
+    pub n_samples_recommended: bool,
 }
 
 /// The default kernel width of sample reuse, in action units (degrees on the iiwa).
@@ -268,6 +286,24 @@ impl Config {
             reuse: defaults.reuse,
             reuse_width: REUSE_WIDTH,
             min_samples: MIN_SAMPLES,
+            noisy_measurements: false,
+            n_samples_recommended: true,
+        }
+    }
+
+    /// A batch size of the user's: kept whatever the measurements.
+    pub fn with_n_samples(mut self, n_samples: usize) -> Self {
+        self.n_samples = n_samples;
+        self.n_samples_recommended = false;
+        self
+    }
+
+    /// Declares the measurements noisy (or exact); a recommended batch size follows them.
+    pub fn set_noisy_measurements(&mut self, noisy: bool) {
+        self.noisy_measurements = noisy;
+        if self.n_samples_recommended {
+            let defaults = recommended(self.cost_model);
+            self.n_samples = if noisy { defaults.noisy_n_samples } else { defaults.n_samples };
         }
     }
 

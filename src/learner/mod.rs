@@ -687,6 +687,11 @@ impl Learner {
     pub fn config(&self) -> &Config {
         &self.config
     }
+    /// Declares the measurements noisy (or exact): a recommended batch size follows
+    /// ([`Config::set_noisy_measurements`]); the next batch has the new size.
+    pub fn set_noisy_measurements(&mut self, noisy: bool) {
+        self.config.set_noisy_measurements(noisy);
+    }
     /// The current controller, without the envelope (see [`Learner::rollout_controller`]).
     pub fn controller(&self) -> &LinearGaussian {
         &self.controller
@@ -944,7 +949,35 @@ mod tests {
             reuse: 0.0,
             reuse_width: 3.0,
             min_samples: 3,
+            noisy_measurements: false,
+            n_samples_recommended: false,
         }
+    }
+
+    #[test]
+    fn noisy_measurements_enlarge_a_recommended_batch_only() {
+        let x0 = DVector::zeros(7);
+        let mut learner = Learner::new(Config::new(x0.clone(), CostModel::State)).unwrap();
+        assert_eq!((learner.config().n_samples, learner.batch_size()), (40, 40));
+        learner.set_noisy_measurements(true);
+        assert!(learner.config().noisy_measurements);
+        assert_eq!((learner.config().n_samples, learner.batch_size()), (60, 60));
+        learner.set_noisy_measurements(false);
+        assert_eq!(learner.batch_size(), 40);
+        // A size of the user's stays.
+        let mut given = Learner::new(Config::new(x0, CostModel::State).with_n_samples(45)).unwrap();
+        given.set_noisy_measurements(true);
+        assert_eq!(given.batch_size(), 45);
+        // States written before the flag: their size is kept, whatever they are told.
+        let mut old = config(StepRule::LineSearch);
+        old.set_noisy_measurements(true);
+        assert_eq!(old.n_samples, 20);
+        let mut text = serde_json::to_value(Config::new(DVector::zeros(2), CostModel::State)).unwrap();
+        let fields = text.as_object_mut().unwrap();
+        fields.remove("noisy_measurements");
+        fields.remove("n_samples_recommended");
+        let read: Config = serde_json::from_value(text).unwrap();
+        assert!(!read.noisy_measurements && !read.n_samples_recommended);
     }
 
     #[test]

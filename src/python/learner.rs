@@ -136,7 +136,8 @@ impl PyLearner {
         cost_model = "state", seed = None, u0 = None, ridge = 1e-6, psd = true, margin = 0.0,
         line_search_factors = None, line_search_grow = None, score = "final", targets = None,
         v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
-        bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None
+        bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None,
+        noisy_measurements = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -165,6 +166,7 @@ impl PyLearner {
         reuse: Option<f64>,
         reuse_width: Option<f64>,
         min_samples: Option<&Bound<'_, PyAny>>,
+        noisy_measurements: bool,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -174,8 +176,9 @@ impl PyLearner {
             config.horizon = count_arg("horizon", h, 1)?;
         }
         if let Some(n) = n_samples {
-            config.n_samples = count_arg("n_samples", n, 2)?;
+            config = config.with_n_samples(count_arg("n_samples", n, 2)?);
         }
+        config.set_noisy_measurements(noisy_measurements);
         config.cov_ini = cov_ini;
         config.epsilon_ini = epsilon;
         config.step_rule = StepRule::parse(step_rule)?;
@@ -273,6 +276,16 @@ impl PyLearner {
     #[getter]
     fn min_samples(&self, py: Python<'_>) -> usize {
         self.config(py, |c| c.min_samples)
+    }
+    /// Whether the measurements are noisy: ``learn`` sets it for an environment that does not
+    /// declare exact ones. A recommended ``n_samples`` (None given) follows it.
+    #[getter]
+    fn noisy_measurements(&self, py: Python<'_>) -> bool {
+        self.config(py, |c| c.noisy_measurements)
+    }
+    #[setter]
+    fn set_noisy_measurements(&self, py: Python<'_>, noisy: bool) {
+        self.lock(py).set_noisy_measurements(noisy);
     }
     /// How many rollouts the next batch needs (n_samples, fewer while reused samples weigh in).
     #[getter]
