@@ -18,10 +18,12 @@ distance, the median confirmation rollouts per run, and the wall time.
 measurement when the environment declares exact measurements, else by repeated rollouts),
 ``always`` (repeated rollouts even on the exact simulation: what an environment that declares
 nothing pays), ``never`` (one measurement decides: the rule before confirmation existed).
-``--reuse`` sets the learner's sample-reuse strength (0: off; default: the learner's).
+``--reuse`` sets the learner's sample-reuse strength (0: off; default: the learner's);
+``--n-samples`` its batch size (default: the learner's recommendation for the measurements).
 
 Usage: ``python benchmarks/noise.py [--seeds 20] [--levels exact arm-like] [--modes kinematic
-physics] [--cost-models task state] [--situations S R] [--confirm auto] [--reuse R] [--workers 2]``
+physics] [--cost-models task state] [--situations S R] [--confirm auto] [--reuse R] [--n-samples N]
+[--workers 2]``
 """
 
 from __future__ import annotations
@@ -42,13 +44,23 @@ TOLERANCE = 0.1
 CONFIRM = {"auto": None, "always": True, "never": False}
 
 
-def run(level: str, situation: str, mode: str, cost_model: str, seed: int, confirm: str, reuse: float | None) -> dict:
+def run(
+    level: str,
+    situation: str,
+    mode: str,
+    cost_model: str,
+    seed: int,
+    confirm: str,
+    reuse: float | None,
+    n_samples: int | None = None,
+) -> dict:
     """One run; the learner sees the noisy environment, the verdict uses the exact one."""
     noisy = IiwaPositioning.situation(situation, mode=mode, noise=LEVELS[level], noise_seed=1000 + seed, n_threads=1)
     exact = IiwaPositioning.situation(situation, mode=mode, n_threads=1)
     try:
         options = {"targets": noisy.target_points} if cost_model == "task" else {}
         options["reuse"] = reuse
+        options["n_samples"] = n_samples
         learner = ilqg_rs.Learner(noisy.x0, cost_model=cost_model, seed=seed, **options)
         history = ilqg_rs.learn(noisy, learner, tolerance=TOLERANCE, progress=False, confirm=CONFIRM[confirm])
         zeros = np.zeros((1, learner.horizon, learner.action_dim))
@@ -77,11 +89,13 @@ def main() -> None:
     parser.add_argument("--cost-models", nargs="+", default=["task", "state"])
     parser.add_argument("--confirm", default="auto", choices=list(CONFIRM))
     parser.add_argument("--reuse", type=float, default=None, help="sample-reuse strength (0: off)")
+    parser.add_argument("--n-samples", type=int, default=None, help="batch size (default: the learner's)")
     parser.add_argument("--workers", type=int, default=2, help="processes running seeds in parallel")
     args = parser.parse_args()
     print(
         f"Tolerance {TOLERANCE} mm, {args.seeds} seeds, at most 16 iterations, confirm={args.confirm}, "
-        f"reuse={'default' if args.reuse is None else args.reuse}; "
+        f"reuse={'default' if args.reuse is None else args.reuse}, "
+        f"n_samples={'default' if args.n_samples is None else args.n_samples}; "
         "verdicts on the true distance.\n"
     )
     print(
@@ -97,7 +111,8 @@ def main() -> None:
                     for situation in args.situations:
                         start = time.perf_counter()
                         jobs = [
-                            (level, situation, mode, cost_model, s, args.confirm, args.reuse) for s in range(args.seeds)
+                            (level, situation, mode, cost_model, s, args.confirm, args.reuse, args.n_samples)
+                            for s in range(args.seeds)
                         ]
                         results = list(pool.map(run, *zip(*jobs, strict=True)))
                         wall = time.perf_counter() - start
