@@ -34,7 +34,9 @@ STATE_VARIANTS = {
     "sample reuse (strength 1, width 3°)": {"reuse": 1.0},
 }
 TASK_VARIANTS = {
-    "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, exploration reset at 100 mm, limits, reuse 1 at 3°)": {},
+    "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, reset at 100 mm, limits, reuse 1 at 3°, secant steps)": {},
+    "no secant steps": {"secant": False},
+    "no secant steps, no sample reuse": {"secant": False, "reuse": 0.0},
     "no sample reuse": {"reuse": 0.0},
     "sample reuse, width 1°": {"reuse_width": 1.0},
     "sample reuse, width 10°": {"reuse_width": 10.0},

@@ -116,6 +116,9 @@ pub struct Fit {
     /// coordinate, degrees of freedom counted (`T` values): the measurement noise of the state
     /// and the arm's repeatability, where the dynamics are linear at the scale explored.
     pub state_noise: Vec<f64>,
+    /// The "task" model: the regressed Jacobian of the tool points `(3P, n)` at each step
+    /// `t = 1..T` (empty for the other models).
+    pub point_jacobians: Vec<DMatrix<f64>>,
 }
 
 /// Fits dynamics and cost on a batch.
@@ -249,6 +252,7 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
     let mut cost_r2 = Vec::with_capacity(horizon);
     let mut cost_rmse = Vec::with_capacity(horizon);
     let mut point_noise = Vec::with_capacity(horizon);
+    let mut point_jacobians = Vec::with_capacity(horizon);
     for t in 1..=horizon {
         let x = state_matrix(batch, t);
         let y = DMatrix::from_fn(samples, width, |i, j| task.points[(i * (horizon + 1) + t) * width + j]);
@@ -264,13 +268,7 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
                 (mean, y_mean)
             }
         };
-        let residual = &y_ref - &target;
-        let s_ref = residual.norm_squared() / n_points as f64;
-        let slope = 1.0 + task.v / (s_ref + task.alpha);
-        let scale = 2.0 * slope / n_points as f64;
-        let hessian = symmetrize(jac.tr_mul(&jac) * scale);
-        let gradient = jac.tr_mul(&residual) * scale;
-        let linear = &gradient - &hessian * &x_ref;
+        let (hessian, linear) = task_step_cost(&jac, &x_ref, &y_ref, &target, task.v, task.alpha);
         if t == horizon {
             costs.final_xx = hessian;
             costs.final_x = linear;
@@ -287,11 +285,36 @@ pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
         // Dropped columns have zero coefficients; the intercept is one more parameter.
         let parameters = 1 + (0..n).filter(|&j| jac.column(j).iter().any(|v| *v != 0.0)).count();
         point_noise.push(noise_scale(batch, ss_res, parameters, width));
+        point_jacobians.push(jac);
     }
     let mut fit = assemble(batch, ridge, costs, cost_r2, cost_rmse)?;
     check_result("fit", point_noise.iter().copied())?;
     fit.point_noise = point_noise;
+    fit.point_jacobians = point_jacobians;
     Ok(fit)
+}
+
+/// The "task" model's Gauss-Newton cost of one step, `1/2 x' H x + b' x`: `(H, b)` from the
+/// tool points' Jacobian `jac (3P, n)` and a point of the linearisation, the state `x_ref` and
+/// its tool points `y_ref (3P,)`, for `l(s) = s + v log(s + alpha)` of the mean squared
+/// distance `s` to `target (3P,)` (its slope taken at the reference).
+pub fn task_step_cost(
+    jac: &DMatrix<f64>,
+    x_ref: &DVector<f64>,
+    y_ref: &DVector<f64>,
+    target: &DVector<f64>,
+    v: f64,
+    alpha: f64,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let n_points = (target.len() / 3).max(1) as f64;
+    let residual = y_ref - target;
+    let s_ref = residual.norm_squared() / n_points;
+    let slope = 1.0 + v / (s_ref + alpha);
+    let scale = 2.0 * slope / n_points;
+    let hessian = symmetrize(jac.tr_mul(jac) * scale);
+    let gradient = jac.tr_mul(&residual) * scale;
+    let linear = &gradient - &hessian * x_ref;
+    (hessian, linear)
 }
 
 /// Stage and final cost terms of a model being assembled.
@@ -363,7 +386,7 @@ fn assemble(batch: &Batch, ridge: f64, costs: StageCosts, cost_r2: Vec<f64>, cos
     };
     let quality = cost_r2.iter().chain(&cost_rmse).chain(&state_noise).copied();
     check_result("fit", model.values().chain(quality))?;
-    Ok(Fit { model, cost_r2, cost_rmse, point_noise: Vec::new(), state_noise })
+    Ok(Fit { model, cost_r2, cost_rmse, point_noise: Vec::new(), state_noise, point_jacobians: Vec::new() })
 }
 
 /// One dynamics regression: `Y ≈ Z F' + 1 f'` by ridge least squares on the centred samples.

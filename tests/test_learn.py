@@ -24,6 +24,8 @@ PAPER_R_COMMAND = np.array([144.266, 25.351, 2.328, -56.812, 5.385, 24.984, 4.75
 
 ROW_KEYS = {
     "iteration",
+    "secant_steps",
+    "secant_accepted",
     "rollouts",
     "total_rollouts",
     "epsilon",

@@ -111,10 +111,12 @@ def test_a_resumed_run_counts_the_motion_of_the_rollouts_it_reads_back(tmp_path)
     records = [json.loads(line) for line in (tmp_path / "whole.jsonl").read_text().splitlines()]
     logged = sum(r["motion_time"] for r in records if r["kind"] == "rollout")
     assert logged == pytest.approx(reference.motion_time)
-    # Cut after the third iteration's batch: the resumed run reuses that batch and its time.
+    # Cut inside the second iteration, after its batch and its first secant step: the resumed
+    # run reuses those rollouts and their time.
     lines = (tmp_path / "whole.jsonl").read_text().splitlines(keepends=True)
-    told = [i for i, r in enumerate(records) if r["kind"] == "told"][2]
-    (tmp_path / "cut.jsonl").write_text("".join(lines[:told]))
+    told = [i for i, r in enumerate(records) if r["kind"] == "told"][1]
+    secant = next(i for i, r in enumerate(records) if i > told and r.get("phase") == "secant")
+    (tmp_path / "cut.jsonl").write_text("".join(lines[: secant + 1]))
     resumed = run(tmp_path / "cut.jsonl")
     assert [r["distance"] for r in resumed.rows] == [r["distance"] for r in reference.rows]
     # The same moves but one: the fresh arm starts at x0, so its first move back is not made.

@@ -245,11 +245,13 @@ def test_a_varying_start_is_accepted_and_a_far_one_refused():
 def test_one_lucky_measurement_is_not_a_success():
     # With confirm=False one measurement decides, as before; the default confirms. On the same
     # noisy runs the unconfirmed rule reports successes the truth does not support.
+    # (Secant steps off: without confirmation, measurements count as exact and secant steps
+    # run on into the noise, which changes the runs this fixture was chosen on.)
     false_unconfirmed = false_confirmed = 0
     for seed in range(6):
         for confirm_rule in (False, None):
             env = IiwaPositioning.situation("S", noise=MeasurementNoise(tool=0.06), noise_seed=seed)
-            learner = task_learner(env, seed)
+            learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed, secant=False)
             history = ilqg_rs.learn(env, learner, progress=False, confirm=confirm_rule)
             false = history.converged and true_final_distance("S", learner) >= 0.1
             if confirm_rule is False:

@@ -206,8 +206,9 @@ def test_reused_samples_from_other_starts_lend_the_start_no_influence():
     # Staying where the last rollout ended, the starts of reused samples spread over tens of
     # degrees; the start's columns are kept only when the new batch alone determines them, so
     # the kinematic arm's controller keeps no feedback on the start and works from x0 too.
+    # Without secant steps, so that the batches near the target reuse their predecessors.
     env = IiwaPositioning.situation("R", n_threads=1, between_rollouts="stay")
-    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, secant=False)
     history = ilqg_rs.learn(env, learner, progress=False, start_tolerance=np.inf)
     assert history.converged and min(row["batch_size"] for row in history.rows) < 9
     assert np.abs(learner.controller.K).max() == 0.0

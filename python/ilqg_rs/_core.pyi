@@ -465,6 +465,13 @@ class Learner:
         noisy_measurements: whether the costs and states told are noisy measurements
             (``ilqg_rs.learn`` sets it for an environment that does not declare exact ones);
             a recommended ``n_samples`` follows it.
+        secant: "task" model with the line search: after an accepted step, the model of the
+            last fit corrected along the move (Broyden's rank-one update, the dynamics and
+            the tool points' Jacobians) proposes the next step, a single candidate in
+            ``candidates``, while each such step shrinks the distance to at most
+            ``SECANT_SHRINK`` of the last and the distance stays above ``SECANT_NOISE_FLOOR``
+            times the tool points' noise; then the next iteration samples a batch. None for
+            the recommended value (on for "task"; the other models have no tool points).
 
     Raises:
         ValueError: an out-of-range setting, an unknown name, a wrong shape or NaN/Inf,
@@ -510,6 +517,7 @@ class Learner:
         reuse_width: float | None = None,
         min_samples: int | None = None,
         noisy_measurements: bool = False,
+        secant: bool | None = None,
     ) -> Self: ...
     @property
     def controller(self) -> LinearGaussian:
@@ -555,6 +563,16 @@ class Learner:
     @property
     def min_samples(self) -> int:
         """Sample reuse: the fewest new samples per batch."""
+    @property
+    def secant(self) -> bool:
+        """Secant steps between batches ("task" model with the line search)."""
+    @property
+    def awaits_evaluation(self) -> bool:
+        """Whether candidates await ``evaluate`` (after ``tell``, or a secant step proposed by
+        ``evaluate``)."""
+    def end_secant_steps(self) -> bool:
+        """Drops a pending secant step (a driver that stops, e.g. at the goal); whether one was
+        dropped. The candidates of a batch stay."""
     @property
     def noisy_measurements(self) -> bool:
         """Whether the measurements are noisy (``learn`` sets it for an environment that does

@@ -26,7 +26,9 @@ class History:
             samples weigh in), ``batch_distance`` (median final distance of the batch),
             ``spread`` (standard deviation of the batch's final tool positions, mm, or of its
             final distances),
-            ``cost_r2`` (mean R² of the cost fits), ``message``, and how a distance below the
+            ``cost_r2`` (mean R² of the cost fits), ``message``, ``secant_steps`` and
+            ``secant_accepted`` (the "task" model's secant steps after the line search, one
+            noise-free rollout each, counted in ``rollouts``), and how a distance below the
             tolerance was confirmed (:mod:`ilqg_rs.confirm`): ``confirmed`` (the upper bound is
             below the tolerance: the run ends), ``confirmed_distance`` (mean of the
             measurements, mm; then also the row's ``distance``), ``distance_bound`` (the upper

@@ -391,8 +391,11 @@ class _Run:
         clock, credit = motion_time(self.env), self.recorder.motion_credit
         batch, update = self.batch(iteration)
         measured = None  # a new measurement of the kept controller's distance, if any
+        secant = (0, 0)
         if self.learner.step_rule == "line_search":
             update, measured, evaluations = self.candidates(iteration)
+            measured, secant = self.secant_steps(iteration, measured)
+            evaluations += secant[0]
         else:
             measured, evaluations = self.evaluation(iteration), 1
         outcome = None
@@ -407,6 +410,7 @@ class _Run:
             self.learner.remeasure_baseline()
         used = len(batch.states) + evaluations
         row = _row(iteration, used, total + used, update, distance, batch)
+        row["secant_steps"], row["secant_accepted"] = secant
         # The moves made now, and those of the rollouts read back from the run log.
         moved = None if clock is None else motion_time(self.env)
         reused = self.recorder.motion_credit - credit
@@ -492,6 +496,30 @@ class _Run:
         )
         distance = None if update.selected is None else float(kept.distances[update.selected, -1])
         return update, distance, evaluations
+
+    def secant_steps(self, iteration: int, measured: float | None) -> tuple[float | None, tuple[int, int]]:
+        """The secant steps the learner proposes after its line search, one noise-free rollout
+        each, until it proposes none or one reaches the tolerance. Returns the noise-free
+        distance of the controller kept (``measured`` if no step was accepted) and the steps
+        run and accepted."""
+        learner = self.learner
+        steps = accepted = 0
+        while learner.awaits_evaluation:
+            if measured is not None and measured < self.tolerance:
+                learner.end_secant_steps()
+                break
+            (candidate,) = learner.candidates
+            traj = self.noise_free(candidate, iteration, "secant", steps)
+            steps += 1
+            update = learner.evaluate(
+                self.costs(traj.distances[0])[None],
+                states=traj.states if self.task else None,
+                tool_points=traj.tool_points if self.task else None,
+            )
+            if update.accepted:
+                accepted += 1
+                measured = float(traj.distances[0, -1])
+        return measured, (steps, accepted)
 
     def evaluation(self, iteration: int) -> float:
         """The other step rules: the noise-free final distance of the new controller."""

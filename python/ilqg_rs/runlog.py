@@ -17,7 +17,7 @@ Records (``kind``):
 
 * ``start``: the format version, the environment's identity, the run's settings, the learner's
   initial state, the start distance;
-* ``rollout``: ``phase`` (``"batch"``, ``"candidate"``, ``"evaluation"`` or
+* ``rollout``: ``phase`` (``"batch"``, ``"candidate"``, ``"secant"``, ``"evaluation"`` or
   ``"confirmation"``), ``iteration``, ``index``, and the rollout's ``states (T+1, n)``,
   ``actions (T, m)``, ``distances (T+1,)``, ``tool_points (T+1, P, 3)`` or null,
   ``motion_time`` (its seconds of motion, counted again when a resumed run reuses it) or null;
@@ -69,7 +69,7 @@ __all__ = [
 
 FORMAT_VERSION = 2
 
-_PHASES = ("batch", "candidate", "evaluation", "confirmation")
+_PHASES = ("batch", "candidate", "secant", "evaluation", "confirmation")
 _KINDS = ("start", "rollout", "told", "update", "arm")
 #: How many differences a refusal lists.
 _SHOWN_DIFFERENCES = 8

@@ -133,6 +133,8 @@ pub struct Recommended {
     pub search_grow: f64,
     /// The sample-reuse strength (0: off).
     pub reuse: f64,
+    /// Secant steps between batches (the "task" model only).
+    pub secant: bool,
 }
 
 /// The scalar fits need N >= 36 (their 36 parameters for n = 7) and do best at T = 3; the task
@@ -152,6 +154,7 @@ pub fn recommended(cost_model: CostModel) -> Recommended {
             search_factors: SEARCH_FACTORS.to_vec(),
             search_grow: 4.0,
             reuse: 0.0,
+            secant: false,
         },
         CostModel::Task => Recommended {
             horizon: 1,
@@ -160,6 +163,7 @@ pub fn recommended(cost_model: CostModel) -> Recommended {
             search_factors: vec![1.0, 0.25],
             search_grow: 8.0,
             reuse: 1.0,
+            secant: true,
         },
     }
 }
@@ -239,6 +243,11 @@ pub struct Config {
     /// than a size of the user's; states written before it keep their size.
     #[serde(default)]
     pub n_samples_recommended: bool,
+    /// The "task" model with the line search: after an accepted step, steps on the model
+    /// corrected along the move, one noise-free rollout each, before the next batch (off in
+    /// states written before it).
+    #[serde(default)]
+    pub secant: bool,
 }
 
 /// The default kernel width of sample reuse, in action units (degrees on the iiwa).
@@ -288,6 +297,7 @@ impl Config {
             min_samples: MIN_SAMPLES,
             noisy_measurements: false,
             n_samples_recommended: true,
+            secant: defaults.secant,
         }
     }
 

@@ -45,11 +45,14 @@ mod bounded;
 pub mod config;
 mod exploration;
 pub mod reuse;
+mod secant;
 mod task;
 
 use bounded::{solve_within_bounds, Searches};
 pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
 use reuse::{Merged, PastBatch};
+use secant::SecantModel;
+pub use secant::{SECANT_NOISE_FLOOR, SECANT_SHRINK};
 pub use task::Reference;
 
 /// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
@@ -113,6 +116,13 @@ struct Pending {
     /// coordinate), the floor of the scalar-cost models' exploration.
     #[serde(default)]
     state_noise: f64,
+    /// The "task" model with secant steps: the model these candidates were solved on, which an
+    /// accepted one corrects along its move for the next, secant, step.
+    #[serde(default)]
+    secant_model: Option<SecantModel>,
+    /// Whether this is a secant step (one candidate, no batch).
+    #[serde(default)]
+    secant_step: bool,
 }
 
 /// The record of one iteration (or, with the line search before `evaluate`, of its first half).
@@ -415,24 +425,9 @@ impl Learner {
             epsilons.push((self.config.search_grow * self.epsilon).min(self.config.epsilon_ini));
         }
         epsilons.extend(self.config.search_factors.iter().map(|f| f * self.epsilon));
-        let mut candidates: Vec<Candidate> = Vec::with_capacity(epsilons.len());
-        let mut first_error = None;
-        // One model and one old controller for every candidate: their searches share their work.
-        let kl_terms = KlTerms::of(&self.controller);
-        let mut searches = Searches::new(EtaSearch::new(&fitted.model, &self.controller, &kl_terms)?);
-        for epsilon in epsilons {
-            match solve_within_bounds(&self.config, &mut searches, epsilon) {
-                // Where the bound is inactive several epsilons give the same controller.
-                Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
-                Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
-                Err(e) => {
-                    first_error.get_or_insert(e);
-                }
-            }
-        }
-        if candidates.is_empty() {
-            return Err(first_error.expect("no candidate means an error was recorded"));
-        }
+        let candidates = self.solve_candidates(&fitted.model, epsilons)?;
+        let secant_model = (self.config.secant && self.config.task_model().is_some())
+            .then(|| SecantModel { model: fitted.model.clone(), jacobians: fitted.point_jacobians.clone() });
         let pending = Pending {
             with_baseline: self.baseline_cost.is_none(),
             candidates,
@@ -441,6 +436,8 @@ impl Learner {
             cost_r2: fitted.cost_r2.clone(),
             point_noise: fitted.point_noise.last().copied().unwrap_or(0.0),
             state_noise: fitted.state_noise.last().copied().unwrap_or(0.0),
+            secant_model,
+            secant_step: false,
         };
         let update = Update {
             iteration: self.iteration + 1,
@@ -461,6 +458,32 @@ impl Learner {
         };
         self.pending = Some(pending);
         Ok(update)
+    }
+
+    /// The line search's candidates on `model` from the current controller, one per epsilon
+    /// (where the bound is inactive several epsilons give the same controller: one kept).
+    ///
+    /// # Errors
+    /// The first epsilon's error when none gives a candidate.
+    fn solve_candidates(&self, model: &LocalModel, epsilons: Vec<f64>) -> Result<Vec<Candidate>> {
+        let mut candidates: Vec<Candidate> = Vec::with_capacity(epsilons.len());
+        let mut first_error = None;
+        // One model and one old controller for every candidate: their searches share their work.
+        let kl_terms = KlTerms::of(&self.controller);
+        let mut searches = Searches::new(EtaSearch::new(model, &self.controller, &kl_terms)?);
+        for epsilon in epsilons {
+            match solve_within_bounds(&self.config, &mut searches, epsilon) {
+                Ok(sol) if candidates.iter().any(|c| c.eta == sol.eta) => {}
+                Ok(sol) => candidates.push(Candidate { controller: sol.controller, epsilon, eta: sol.eta, kl: sol.kl }),
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+        if candidates.is_empty() {
+            return Err(first_error.expect("no candidate means an error was recorded"));
+        }
+        Ok(candidates)
     }
 
     /// Takes the noise-free costs `(C', T+1)` of the first `C'` of [`Learner::candidates`] (a
@@ -494,6 +517,7 @@ impl Learner {
             .filter(|(_, &cost)| cost < baseline - self.config.margin)
             .min_by(|a, b| a.1.total_cmp(b.1));
         let epsilon_before = self.epsilon;
+        let controller_before = self.controller.clone();
         // After the first iteration the baseline is unknown only when it was measured afresh
         // because the measurements are noisy (remeasure_baseline): the candidates' ranking is
         // then partly the noise's.
@@ -508,9 +532,16 @@ impl Learner {
                     // by at most NOISY_SHRINK per accepted step.
                     self.epsilon = self.epsilon.max(NOISY_SHRINK * epsilon_before);
                 }
+                let what = if pending.secant_step { "secant step" } else { "accepted" };
                 let message =
-                    format!("accepted epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
+                    format!("{what} epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
                 (true, chosen.eta, chosen.kl, cost, message)
+            }
+            None if pending.secant_step => {
+                // The corrected model misled the step: it says nothing of the step size.
+                let message =
+                    format!("secant step rejected (noise-free score {baseline:.6e} not beaten): a batch next");
+                (false, self.eta.unwrap_or(0.0), 0.0, baseline, message)
             }
             None => {
                 // Below the KL's rounding noise a smaller bound changes nothing. With noisy
@@ -531,6 +562,7 @@ impl Learner {
             Some((i, _)) => Some(i + pending.with_baseline as usize),
             None => pending.with_baseline.then_some(0),
         };
+        let mut next_secant = None;
         if let (Some(task), Some(row), Some((states, points))) = (self.config.task_model(), kept_row, rollouts) {
             let reference = Reference::row(&self.config, task, row, states, points);
             if accepted {
@@ -538,6 +570,28 @@ impl Learner {
                     exploration::reset_for_task(&self.config, task, &reference, pending.point_noise, &self.controller)?;
                 if let Some(reset) = reset {
                     self.controller = reset;
+                }
+                // The move starts at the current controller's rollout: measured now, or kept.
+                let previous = if pending.with_baseline {
+                    Some(Reference::row(&self.config, task, 0, states, points))
+                } else {
+                    self.reference.clone()
+                };
+                if let (Some(source), Some(previous)) = (&pending.secant_model, &previous) {
+                    let (before, after) = (previous.final_distance(task), reference.final_distance(task));
+                    let shrank = !pending.secant_step || after <= SECANT_SHRINK * before;
+                    // On exact measurements the regression's residual is the arm's curvature
+                    // at the batch's scale, not noise: no floor.
+                    let floor =
+                        if self.config.noisy_measurements { SECANT_NOISE_FLOOR * pending.point_noise } else { 0.0 };
+                    if shrank && after > floor {
+                        next_secant = source.moved(
+                            &self.config,
+                            task,
+                            (previous, &controller_before),
+                            (&reference, &self.controller),
+                        );
+                    }
                 }
             }
             self.reference = Some(reference);
@@ -547,8 +601,28 @@ impl Learner {
             }
         }
         self.baseline_cost = Some(kept_cost);
-        self.iteration += 1;
+        // A secant step belongs to the iteration of the batch before it.
+        if !pending.secant_step {
+            self.iteration += 1;
+        }
         self.rollouts += pending.batch_size + count;
+        if let Some(secant) = next_secant {
+            // The next step, on the corrected model: one candidate at the current bound (a
+            // model that yields none leaves the next iteration to a batch).
+            if let Ok(candidates) = self.solve_candidates(&secant.model, vec![self.epsilon]) {
+                self.pending = Some(Pending {
+                    with_baseline: false,
+                    candidates,
+                    batch_cost: pending.batch_cost,
+                    batch_size: 0,
+                    cost_r2: Vec::new(),
+                    point_noise: pending.point_noise,
+                    state_noise: pending.state_noise,
+                    secant_model: Some(secant),
+                    secant_step: true,
+                });
+            }
+        }
         Ok(Update {
             iteration: self.iteration,
             step_rule: StepRule::LineSearch,
@@ -724,6 +798,16 @@ impl Learner {
         self.pending.is_some()
     }
 
+    /// Drops a pending secant step (for a driver that stops, e.g. at the goal); candidates of a
+    /// batch stay. Whether one was dropped.
+    pub fn end_secant_steps(&mut self) -> bool {
+        let secant = self.pending.as_ref().is_some_and(|p| p.secant_step);
+        if secant {
+            self.pending = None;
+        }
+        secant
+    }
+
     /// Forgets the noise-free score of the current controller, so that the next line search
     /// measures it again (its first candidate is then the current controller). On noisy
     /// measurements the kept score is the one that won a comparison, so it is lucky more often
@@ -828,6 +912,30 @@ impl Learner {
             }
             check_finite("pending.batch_cost", &[p.batch_cost])?;
             check_finite("pending.cost_r2", &p.cost_r2)?;
+            match (&p.secant_model, config.task_model()) {
+                (Some(secant), Some(task)) => {
+                    check_model("pending.secant_model.model", &secant.model)?;
+                    let (rows, cols) = (task.targets.len(), self.state_dim());
+                    if secant.jacobians.len() != config.horizon
+                        || secant
+                            .jacobians
+                            .iter()
+                            .any(|j| j.shape() != (rows, cols) || j.iter().any(|v| !v.is_finite()))
+                    {
+                        return Err(invalid(
+                            "pending.secant_model.jacobians",
+                            format!("expected {} finite ({rows}, {cols}) matrices", config.horizon),
+                        ));
+                    }
+                }
+                (Some(_), None) => {
+                    return Err(invalid("pending.secant_model", "only the 'task' cost model takes secant steps"));
+                }
+                (None, _) if p.secant_step => {
+                    return Err(invalid("pending.secant_step", "a secant step needs its model"));
+                }
+                (None, _) => {}
+            }
             if !p.with_baseline && self.baseline_cost.is_none() {
                 return Err(invalid("pending", "candidates without a baseline need a known baseline_cost"));
             }
@@ -951,7 +1059,110 @@ mod tests {
             min_samples: 3,
             noisy_measurements: false,
             n_samples_recommended: false,
+            secant: false,
         }
+    }
+
+    /// A planar two-link arm (links of 500 mm, joints in degrees): the tool point `(3,)`.
+    fn two_link(u: &[f64]) -> [f64; 3] {
+        let (a, b) = (u[0].to_radians(), (u[0] + u[1]).to_radians());
+        [500.0 * (a.cos() + b.cos()), 500.0 * (a.sin() + b.sin()), 0.0]
+    }
+
+    /// Runs the task model on the two-link arm from `(10, 20)` degrees to the point of
+    /// `(60, 70)` until 0.1 mm: (rollouts, batches, the learner), or panics after 12 batches.
+    /// `pause` is called with the learner whenever a secant step awaits evaluation.
+    fn two_link_run(secant: bool, pause: &mut dyn FnMut(&mut Learner)) -> (usize, usize, Learner) {
+        let target = two_link(&[60.0, 70.0]);
+        let mut cfg = Config::new(DVector::from_vec(vec![10.0, 20.0]), CostModel::Task);
+        cfg.task = Some(TaskConfig::new(target.to_vec()));
+        cfg.secant = secant;
+        cfg.seed = 3;
+        let mut learner = Learner::new(cfg).unwrap();
+        let rollout = |u: &[f64]| {
+            let p = two_link(u);
+            let d = ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2)).sqrt();
+            (p, d)
+        };
+        let cost = |d: f64| crate::distance_cost(d, crate::DEFAULT_V, crate::DEFAULT_ALPHA);
+        let x0 = [10.0, 20.0];
+        let (mut rollouts, mut batches) = (0, 0);
+        let mut distance = f64::INFINITY;
+        while distance >= 0.1 {
+            assert!(batches < 12, "no convergence in 12 batches");
+            let n = learner.batch_size();
+            let noise = learner.sample_noise(n).unwrap();
+            let controller = learner.rollout_controller();
+            let (mut states, mut actions, mut costs, mut points) = (vec![], vec![], vec![], vec![]);
+            for i in 0..n {
+                let mut u = vec![0.0; 2];
+                controller.act_into(0, &x0, Some(&noise[2 * i..2 * i + 2]), &mut u);
+                let (p, d) = rollout(&u);
+                states.extend(x0.iter().chain(u.iter()));
+                actions.extend(&u);
+                costs.extend([cost(rollout(&x0).1), cost(d)]);
+                points.extend(two_link(&x0).iter().chain(p.iter()));
+            }
+            let batch = Batch::new(n, 1, 2, 2, &states, &actions, &costs).unwrap();
+            learner.tell(&batch, Some(&points)).unwrap();
+            batches += 1;
+            rollouts += n;
+            // The line search, then the secant steps it leads to.
+            while learner.awaits_evaluation() {
+                if learner.pending.as_ref().is_some_and(|p| p.secant_step) {
+                    pause(&mut learner);
+                    if distance < 0.1 {
+                        assert!(learner.end_secant_steps());
+                        break;
+                    }
+                }
+                let candidates = learner.candidates();
+                let (mut c_states, mut c_costs, mut c_points) = (vec![], vec![], vec![]);
+                let mut distances = vec![];
+                for controller in &candidates {
+                    let mut u = vec![0.0; 2];
+                    controller.act_into(0, &x0, None, &mut u);
+                    let (p, d) = rollout(&u);
+                    c_states.extend(x0.iter().chain(u.iter()));
+                    c_costs.extend([cost(rollout(&x0).1), cost(d)]);
+                    c_points.extend(two_link(&x0).iter().chain(p.iter()));
+                    distances.push(d);
+                }
+                rollouts += candidates.len();
+                let update = learner.evaluate(&c_costs, candidates.len(), Some((&c_states, &c_points))).unwrap();
+                if let Some(row) = update.selected {
+                    distance = distances[row];
+                }
+            }
+        }
+        assert_eq!(learner.iteration(), batches, "secant steps belong to their batch's iteration");
+        (rollouts, batches, learner)
+    }
+
+    #[test]
+    fn secant_steps_save_batches_and_round_trip_while_pending() {
+        let (plain_rollouts, plain_batches, _) = two_link_run(false, &mut |_| {});
+        let mut secant_steps = 0;
+        let (rollouts, batches, learner) = two_link_run(true, &mut |_| secant_steps += 1);
+        assert!(secant_steps > 0 && batches < plain_batches && rollouts < plain_rollouts);
+        assert_eq!(learner.rollouts(), rollouts);
+        // A learner written while a secant step awaits evaluation reads back equal.
+        let mut continued = None;
+        let mut first = true;
+        two_link_run(true, &mut |l| {
+            if first {
+                first = false;
+                let read = Learner::from_json(&l.to_json()).unwrap();
+                assert_eq!(&read, l);
+                continued = Some(read);
+            }
+        });
+        let read = continued.expect("a secant step was pending");
+        assert!(read.awaits_evaluation() && read.candidates().len() == 1);
+        // Nothing else may be told meanwhile; a driver that stops drops the step.
+        let mut stopped = read.clone();
+        assert!(matches!(stopped.remeasure_baseline(), Err(CoreError::Protocol { .. })));
+        assert!(stopped.end_secant_steps() && !stopped.awaits_evaluation() && !stopped.end_secant_steps());
     }
 
     #[test]

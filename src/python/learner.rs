@@ -137,7 +137,7 @@ impl PyLearner {
         line_search_factors = None, line_search_grow = None, score = "final", targets = None,
         v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
         bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None,
-        noisy_measurements = false
+        noisy_measurements = false, secant = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -167,6 +167,7 @@ impl PyLearner {
         reuse_width: Option<f64>,
         min_samples: Option<&Bound<'_, PyAny>>,
         noisy_measurements: bool,
+        secant: Option<bool>,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -179,6 +180,9 @@ impl PyLearner {
             config = config.with_n_samples(count_arg("n_samples", n, 2)?);
         }
         config.set_noisy_measurements(noisy_measurements);
+        if let Some(on) = secant {
+            config.secant = on;
+        }
         config.cov_ini = cov_ini;
         config.epsilon_ini = epsilon;
         config.step_rule = StepRule::parse(step_rule)?;
@@ -488,6 +492,24 @@ impl PyLearner {
         };
         let values: Vec<f64> = view.iter().copied().collect();
         Ok(learner.evaluation_complete(&values, count)?)
+    }
+
+    /// Whether candidates await evaluate() (after tell, or a secant step after evaluate).
+    #[getter]
+    fn awaits_evaluation(&self, py: Python<'_>) -> bool {
+        self.lock(py).awaits_evaluation()
+    }
+
+    /// Drops a pending secant step (a driver that stops, e.g. at the goal); returns whether one
+    /// was dropped. The candidates of a batch stay.
+    fn end_secant_steps(&self, py: Python<'_>) -> bool {
+        self.lock(py).end_secant_steps()
+    }
+
+    /// Secant steps between batches ("task" model with the line search).
+    #[getter]
+    fn secant(&self, py: Python<'_>) -> bool {
+        self.config(py, |c| c.secant)
     }
 
     /// Forgets the noise-free score of the current controller: the next line search measures it

@@ -1,0 +1,77 @@
+"""Secant steps of the task model: after an accepted step, steps on the model corrected along
+the move, one noise-free rollout each, before the next batch."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+import ilqg_rs
+from ilqg_rs.envs import IiwaPositioning
+
+
+def task_learner(env, seed, **options):
+    return ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed, **options)
+
+
+def test_secant_steps_are_on_for_the_task_model_only():
+    env = IiwaPositioning.situation("R")
+    assert task_learner(env, 0).secant is True
+    assert task_learner(env, 0, secant=False).secant is False
+    assert ilqg_rs.Learner(env.x0, seed=0).secant is False
+    with pytest.raises(TypeError):
+        task_learner(env, 0, secant="yes")
+
+
+@pytest.mark.parametrize("situation", ["S", "R"])
+def test_secant_steps_save_rollouts_and_are_counted(situation):
+    env = IiwaPositioning.situation(situation, n_threads=1)
+    with_secant = ilqg_rs.learn(env, task_learner(env, 2), progress=False)
+    without = ilqg_rs.learn(env, task_learner(env, 2, secant=False), progress=False)
+    assert with_secant.converged and without.converged
+    assert with_secant.rollouts < without.rollouts and with_secant.iterations < without.iterations
+    steps = [row["secant_steps"] for row in with_secant.rows]
+    assert sum(steps) > 0 and all(row["secant_steps"] == 0 for row in without.rows)
+    for row in with_secant.rows:
+        assert 0 <= row["secant_accepted"] <= row["secant_steps"]
+        # The batch, the line search's candidates and the secant steps: all counted.
+        assert row["rollouts"] >= row["batch_size"] + 1 + row["secant_steps"]
+    assert with_secant.rollouts == sum(row["rollouts"] for row in with_secant.rows)
+
+
+def test_a_secant_step_waits_for_its_evaluation():
+    env = IiwaPositioning.situation("R", n_threads=1)
+    learner = task_learner(env, 0)
+    zeros = np.zeros((1, 1, 7))
+    batch = env.rollouts(learner.controller, learner.sample_noise())
+    learner.tell(batch.states, batch.actions, ilqg_rs.distance_cost(batch.distances), tool_points=batch.tool_points)
+    iteration = learner.iteration
+
+    def evaluate_candidates():
+        runs = [env.rollouts(c, zeros) for c in learner.candidates]
+        costs = np.concatenate([ilqg_rs.distance_cost(r.distances) for r in runs])
+        states = np.concatenate([r.states for r in runs])
+        points = np.concatenate([r.tool_points for r in runs])
+        return learner.evaluate(costs, states=states, tool_points=points)
+
+    assert evaluate_candidates().accepted
+    # The accepted step leads to a secant step: one candidate, no batch.
+    assert learner.awaits_evaluation and len(learner.candidates) == 1
+    assert learner.iteration == iteration + 1  # secant steps belong to the batch's iteration
+    with pytest.raises(RuntimeError, match="evaluate"):
+        learner.remeasure_baseline()
+    with pytest.raises(RuntimeError):
+        learner.tell(batch.states, batch.actions, ilqg_rs.distance_cost(batch.distances), tool_points=batch.tool_points)
+    # Evaluated: here the corrected model overshoots (1059 mm against 308), so the step is
+    # rejected without a word on the step size, and a batch comes next.
+    epsilon, before = learner.epsilon, copy.deepcopy(learner)
+    update = evaluate_candidates()
+    assert not update.accepted and "secant" in update.message
+    assert learner.epsilon == epsilon and not learner.awaits_evaluation
+    learner = before
+    # A driver that stops drops it; the next iteration samples a batch.
+    assert learner.end_secant_steps() and not learner.awaits_evaluation
+    assert not learner.end_secant_steps()
+    assert learner.batch_size >= 3
