@@ -648,7 +648,9 @@ def mutated_states(draw: st.DrawFn, states: dict[str, dict]) -> dict:
         elif action == "duplicate" and isinstance(holder, list):
             holder.append(copy.deepcopy(holder[last]))
         else:
-            holder[last] = draw(st.sampled_from(HOSTILE_VALUES))
+            # A copy: a later mutation inside a drawn [] or {} must not change HOSTILE_VALUES
+            # (that made the strategy depend on earlier examples, and grew without bound).
+            holder[last] = copy.deepcopy(draw(st.sampled_from(HOSTILE_VALUES)))
         if not paths(state):
             break
     return state
