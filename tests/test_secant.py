@@ -75,3 +75,16 @@ def test_a_secant_step_waits_for_its_evaluation():
     assert learner.end_secant_steps() and not learner.awaits_evaluation
     assert not learner.end_secant_steps()
     assert learner.batch_size >= 3
+
+
+def test_secant_steps_lend_a_varying_start_no_influence():
+    # Staying where the last rollout ended, two rollouts start apart; the secant update of the
+    # dynamics keeps to the columns the batch fitted, so the controller keeps no feedback on
+    # the start (updating the start's columns too, this run reported 0.52 mm as a success).
+    env = IiwaPositioning.situation("R", mode="physics", between_rollouts="stay", n_threads=1)
+    learner = task_learner(env, 7)
+    history = ilqg_rs.learn(env, learner, progress=False, start_tolerance=np.inf, confirm=True)
+    assert history.converged and sum(row["secant_accepted"] for row in history.rows) > 0
+    assert np.abs(learner.controller.K).max() == 0.0
+    exact = IiwaPositioning.situation("R", mode="physics", n_threads=1)
+    assert float(exact.rollouts(learner.controller, np.zeros((1, 1, 7))).true_distances[0, -1]) < 0.1

@@ -67,11 +67,14 @@ impl SecantModel {
         let mut jacobians = self.jacobians.clone();
         let target = DVector::from_column_slice(&task.targets);
         for (t, jacobian) in jacobians.iter_mut().enumerate() {
-            // Dynamics x_{t+1} = F z_t + f, corrected along the move and through `to`.
+            // Dynamics x_{t+1} = F z_t + f, corrected along the move and through `to`, in the
+            // columns the fit kept: a start that differs between the two rollouts (the arm
+            // staying where it was) must not gain an influence the batch did not give it.
             let (z_from, z_to) = (joint(from, before, t), joint(to, after, t));
-            let dz = &z_to - &z_from;
-            let dy = state(to, t + 1) - state(from, t + 1);
             let f_mat = &mut model.dyn_matrix[t];
+            let kept = |j: usize| f_mat.column(j).iter().any(|v| *v != 0.0);
+            let dz = DVector::from_fn(z_to.len(), |j, _| if kept(j) { z_to[j] - z_from[j] } else { 0.0 });
+            let dy = state(to, t + 1) - state(from, t + 1);
             broyden(f_mat, &dz, &dy)?;
             model.dyn_offset[t] = state(to, t + 1) - &*f_mat * &z_to;
             // The tool points at step t + 1, and their cost linearised at `to`.
