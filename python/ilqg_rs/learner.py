@@ -71,7 +71,8 @@ class Learner(_core.Learner):
     step_rule="line_search", cost_model="state", seed=None, u0=None, ridge=1e-6, psd=True,
     margin=0.0, line_search_factors=None, line_search_grow=None, score="final", targets=None,
     v=0.1, alpha=1e-7, exploration_distance=100.0, bounds=None, bound_margin=1.0,
-    envelope=None, reuse=None, reuse_width=None, min_samples=None, noisy_measurements=False)``
+    envelope=None, reuse=None, reuse_width=None, min_samples=None, noisy_measurements=False,
+    secant=None)``
 
     Args:
         x0: the start state ``(n,)`` (degrees for the iiwa).
@@ -111,6 +112,9 @@ class Learner(_core.Learner):
         noisy_measurements: the costs and states told are noisy measurements (``ilqg_rs.learn``
             sets it for an environment that does not declare exact ones): a recommended
             ``n_samples`` is then the one for noisy measurements. A settable property too.
+        secant: the "task" model's secant steps: after an accepted step, steps on the last
+            fit's model corrected along the move, one noise-free rollout each (a single
+            candidate in ``candidates``), before the next batch. None: on for "task".
 
     Protocol (``ilqg_rs.learn`` runs it for you):
 

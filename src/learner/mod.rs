@@ -24,7 +24,9 @@
 //!   `margin`; otherwise keep the controller, divide eps by 256 and sample again. No batch is
 //!   thrown away. The kept candidate's epsilon is the next one. When the current controller is
 //!   measured afresh each iteration (noisy measurements), epsilon shrinks by at most
-//!   [`NOISY_SHRINK`] per iteration, accepted or rejected.
+//!   [`NOISY_SHRINK`] per iteration, accepted or rejected. With the "task" model an accepted
+//!   step is followed by secant steps (`secant`): single candidates on the last fit's model
+//!   corrected along each move, evaluated like the others, within the same iteration.
 
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
