@@ -125,7 +125,10 @@ class Learner(_core.Learner):
     2. with ``step_rule="line_search"``, run ``learner.candidates`` once each without noise,
        in order, until ``learner.evaluation_complete(costs)`` says enough, and call
        ``learner.evaluate(costs (C, T+1))`` (the task model also takes their ``states`` and
-       ``tool_points``).
+       ``tool_points``);
+    3. the task model with secant steps: while ``learner.awaits_evaluation``, run its single
+       candidate without noise and ``evaluate`` it the same way (or drop it with
+       ``learner.end_secant_steps()``, e.g. at the goal); then the next batch.
 
     Pickling and ``copy.deepcopy`` round-trip exactly; ``save``/``load`` write JSON.
     """
