@@ -11,8 +11,10 @@ settings, ``targets`` the three target points) learns from the situation's start
 Printed: runs within the tolerance, median (worst) iterations and rollouts of those runs, and the
 median final distance of all runs.
 
+``--no-secant`` turns the task model's secant steps off.
+
 Usage: ``python benchmarks/orientation.py [--seeds 20] [--mode kinematic] [--reuse R]
-[--max-iterations 16]``
+[--no-secant] [--max-iterations 16]``
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--mode", default="kinematic", choices=["kinematic", "physics"])
     parser.add_argument("--reuse", type=float, default=None, help="sample-reuse strength (0: off)")
+    parser.add_argument("--no-secant", action="store_true", help="no secant steps")
     parser.add_argument("--max-iterations", type=int, default=16)
     args = parser.parse_args()
     print(f"{args.mode}, tolerance {TOLERANCE} mm (mean of 3 points), at most {args.max_iterations} iterations\n")
@@ -57,7 +60,14 @@ def main() -> None:
         env = environment(situation, args.mode)
         histories = []
         for seed in range(args.seeds):
-            learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=seed, reuse=args.reuse)
+            learner = ilqg_rs.Learner(
+                env.x0,
+                cost_model="task",
+                targets=env.target_points,
+                seed=seed,
+                reuse=args.reuse,
+                secant=False if args.no_secant else None,
+            )
             histories.append(
                 ilqg_rs.learn(env, learner, tolerance=TOLERANCE, max_iterations=args.max_iterations, progress=False)
             )

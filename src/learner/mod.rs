@@ -122,9 +122,13 @@ struct Pending {
     /// accepted one corrects along its move for the next, secant, step.
     #[serde(default)]
     secant_model: Option<SecantModel>,
-    /// Whether this is a secant step (one candidate, no batch).
-    #[serde(default)]
-    secant_step: bool,
+}
+
+impl Pending {
+    /// A secant step: candidates without a batch (a batch has at least 2 samples).
+    fn is_secant_step(&self) -> bool {
+        self.batch_size == 0
+    }
 }
 
 /// The record of one iteration (or, with the line search before `evaluate`, of its first half).
@@ -439,7 +443,6 @@ impl Learner {
             point_noise: fitted.point_noise.last().copied().unwrap_or(0.0),
             state_noise: fitted.state_noise.last().copied().unwrap_or(0.0),
             secant_model,
-            secant_step: false,
         };
         let update = Update {
             iteration: self.iteration + 1,
@@ -519,7 +522,8 @@ impl Learner {
             .filter(|(_, &cost)| cost < baseline - self.config.margin)
             .min_by(|a, b| a.1.total_cmp(b.1));
         let epsilon_before = self.epsilon;
-        let controller_before = self.controller.clone();
+        // The controller of the rollout a secant move starts from (replaced below).
+        let controller_before = pending.secant_model.as_ref().map(|_| self.controller.clone());
         // After the first iteration the baseline is unknown only when it was measured afresh
         // because the measurements are noisy (remeasure_baseline): the candidates' ranking is
         // then partly the noise's.
@@ -534,12 +538,12 @@ impl Learner {
                     // by at most NOISY_SHRINK per accepted step.
                     self.epsilon = self.epsilon.max(NOISY_SHRINK * epsilon_before);
                 }
-                let what = if pending.secant_step { "secant step" } else { "accepted" };
+                let what = if pending.is_secant_step() { "secant step" } else { "accepted" };
                 let message =
                     format!("{what} epsilon {:.3e}: noise-free score {baseline:.6e} -> {cost:.6e}", chosen.epsilon);
                 (true, chosen.eta, chosen.kl, cost, message)
             }
-            None if pending.secant_step => {
+            None if pending.is_secant_step() => {
                 // The corrected model misled the step: it says nothing of the step size.
                 let message =
                     format!("secant step rejected (noise-free score {baseline:.6e} not beaten): a batch next");
@@ -574,14 +578,18 @@ impl Learner {
                     self.controller = reset;
                 }
                 // The move starts at the current controller's rollout: measured now, or kept.
+                let measured_now;
                 let previous = if pending.with_baseline {
-                    Some(Reference::row(&self.config, task, 0, states, points))
+                    measured_now = Reference::row(&self.config, task, 0, states, points);
+                    Some(&measured_now)
                 } else {
-                    self.reference.clone()
+                    self.reference.as_ref()
                 };
-                if let (Some(source), Some(previous)) = (&pending.secant_model, &previous) {
+                if let (Some(source), Some(previous), Some(before_controller)) =
+                    (&pending.secant_model, previous, &controller_before)
+                {
                     let (before, after) = (previous.final_distance(task), reference.final_distance(task));
-                    let shrank = !pending.secant_step || after <= SECANT_SHRINK * before;
+                    let shrank = !pending.is_secant_step() || after <= SECANT_SHRINK * before;
                     // On exact measurements the regression's residual is the arm's curvature
                     // at the batch's scale, not noise: no floor.
                     let floor =
@@ -590,7 +598,7 @@ impl Learner {
                         next_secant = source.moved(
                             &self.config,
                             task,
-                            (previous, &controller_before),
+                            (previous, before_controller),
                             (&reference, &self.controller),
                         );
                     }
@@ -604,7 +612,7 @@ impl Learner {
         }
         self.baseline_cost = Some(kept_cost);
         // A secant step belongs to the iteration of the batch before it.
-        if !pending.secant_step {
+        if !pending.is_secant_step() {
             self.iteration += 1;
         }
         self.rollouts += pending.batch_size + count;
@@ -621,7 +629,6 @@ impl Learner {
                     point_noise: pending.point_noise,
                     state_noise: pending.state_noise,
                     secant_model: Some(secant),
-                    secant_step: true,
                 });
             }
         }
@@ -803,7 +810,7 @@ impl Learner {
     /// Drops a pending secant step (for a driver that stops, e.g. at the goal); candidates of a
     /// batch stay. Whether one was dropped.
     pub fn end_secant_steps(&mut self) -> bool {
-        let secant = self.pending.as_ref().is_some_and(|p| p.secant_step);
+        let secant = self.pending.as_ref().is_some_and(Pending::is_secant_step);
         if secant {
             self.pending = None;
         }
@@ -933,8 +940,8 @@ impl Learner {
                 (Some(_), None) => {
                     return Err(invalid("pending.secant_model", "only the 'task' cost model takes secant steps"));
                 }
-                (None, _) if p.secant_step => {
-                    return Err(invalid("pending.secant_step", "a secant step needs its model"));
+                (None, _) if p.is_secant_step() => {
+                    return Err(invalid("pending", "a secant step (batch_size 0) needs its model"));
                 }
                 (None, _) => {}
             }
@@ -1111,7 +1118,7 @@ mod tests {
             rollouts += n;
             // The line search, then the secant steps it leads to.
             while learner.awaits_evaluation() {
-                if learner.pending.as_ref().is_some_and(|p| p.secant_step) {
+                if learner.pending.as_ref().is_some_and(Pending::is_secant_step) {
                     pause(&mut learner);
                     if distance < 0.1 {
                         assert!(learner.end_secant_steps());
