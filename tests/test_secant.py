@@ -65,11 +65,20 @@ def test_a_secant_step_waits_for_its_evaluation():
     with pytest.raises(RuntimeError):
         learner.tell(batch.states, batch.actions, ilqg_rs.distance_cost(batch.distances), tool_points=batch.tool_points)
     # Evaluated: here the corrected model overshoots (1059 mm against 308), so the step is
-    # rejected without a word on the step size, and a batch comes next.
+    # rejected; the epsilon stays, and one retry at a quarter of it waits, on the model
+    # corrected along the rejected move.
     epsilon, before = learner.epsilon, copy.deepcopy(learner)
+    controller = learner.controller
     update = evaluate_candidates()
     assert not update.accepted and "secant" in update.message
-    assert learner.epsilon == epsilon and not learner.awaits_evaluation
+    assert learner.epsilon == epsilon and learner.awaits_evaluation
+    np.testing.assert_array_equal(learner.controller.k, controller.k)
+    (retry,) = learner.candidates
+    assert not np.array_equal(retry.k, before.candidates[0].k)
+    # The retry is taken: its epsilon becomes the learner's.
+    update = evaluate_candidates()
+    assert update.accepted and update.epsilon == learner.epsilon == epsilon / 4
+    assert learner.iteration == iteration + 1 and learner.rollouts == before.rollouts + 2
     learner = before
     # A driver that stops drops it; the next iteration samples a batch.
     assert learner.end_secant_steps() and not learner.awaits_evaluation

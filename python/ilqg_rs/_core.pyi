@@ -468,9 +468,11 @@ class Learner:
         secant: "task" model with the line search: after an accepted step, the model of the
             last fit corrected along the move (Broyden's rank-one update, the dynamics and
             the tool points' Jacobians) proposes the next step, a single candidate in
-            ``candidates``, while each such step shrinks the distance to at most 0.8 of the
-            last (on noisy measurements: while the distance stays above 10 times the tool
-            points' noise); then the next iteration samples a batch. None for
+            ``candidates``; a step not kept corrects the model along its move too and is
+            retried once at a quarter of the epsilon. Secant steps go on through two in a row
+            that fall short (not kept, or leaving more than 0.8 of the distance) and, on noisy
+            measurements, while the distance stays above 5 times the tool points' noise;
+            then the next iteration samples a batch. None for
             the recommended value (on for "task"; the other models have no tool points).
 
     Raises:

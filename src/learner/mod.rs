@@ -53,8 +53,8 @@ mod task;
 use bounded::{solve_within_bounds, Searches};
 pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
 use reuse::{Merged, PastBatch};
-use secant::SecantModel;
-pub use secant::{SECANT_NOISE_FLOOR, SECANT_SHRINK};
+use secant::{Anchor, SecantModel};
+pub use secant::{SECANT_NOISE_FLOOR, SECANT_RETRY, SECANT_SHORTFALLS, SECANT_SHRINK};
 pub use task::Reference;
 
 /// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
@@ -122,6 +122,10 @@ struct Pending {
     /// accepted one corrects along its move for the next, secant, step.
     #[serde(default)]
     secant_model: Option<SecantModel>,
+    /// The secant steps in a row before these candidates that fell short: rejected, or
+    /// shrinking the distance by less than [`SECANT_SHRINK`].
+    #[serde(default)]
+    secant_shortfalls: usize,
 }
 
 impl Pending {
@@ -443,6 +447,7 @@ impl Learner {
             point_noise: fitted.point_noise.last().copied().unwrap_or(0.0),
             state_noise: fitted.state_noise.last().copied().unwrap_or(0.0),
             secant_model,
+            secant_shortfalls: 0,
         };
         let update = Update {
             iteration: self.iteration + 1,
@@ -522,8 +527,8 @@ impl Learner {
             .filter(|(_, &cost)| cost < baseline - self.config.margin)
             .min_by(|a, b| a.1.total_cmp(b.1));
         let epsilon_before = self.epsilon;
-        // The controller of the rollout a secant move starts from (replaced below).
-        let controller_before = pending.secant_model.as_ref().map(|_| self.controller.clone());
+        // The controller of the rollout an accepted move starts from.
+        let mut controller_before = None;
         // After the first iteration the baseline is unknown only when it was measured afresh
         // because the measurements are noisy (remeasure_baseline): the candidates' ranking is
         // then partly the noise's.
@@ -531,7 +536,7 @@ impl Learner {
         let (accepted, eta, kl, kept_cost, message) = match best {
             Some((i, &cost)) => {
                 let chosen = pending.candidates[i].clone();
-                self.controller = chosen.controller;
+                controller_before = Some(std::mem::replace(&mut self.controller, chosen.controller));
                 self.epsilon = chosen.epsilon;
                 if remeasured {
                     // Noisy scores often rank a small step first by chance: the bound shrinks
@@ -568,7 +573,8 @@ impl Learner {
             Some((i, _)) => Some(i + pending.with_baseline as usize),
             None => pending.with_baseline.then_some(0),
         };
-        let mut next_secant = None;
+        // The next secant step: its model, epsilon and the shortfalls before it.
+        let mut next_secant: Option<(SecantModel, f64, usize)> = None;
         if let (Some(task), Some(row), Some((states, points))) = (self.config.task_model(), kept_row, rollouts) {
             let reference = Reference::row(&self.config, task, row, states, points);
             if accepted {
@@ -589,22 +595,39 @@ impl Learner {
                     (&pending.secant_model, previous, &controller_before)
                 {
                     let (before, after) = (previous.final_distance(task), reference.final_distance(task));
-                    let shrank = !pending.is_secant_step() || after <= SECANT_SHRINK * before;
+                    // A step that shrinks the distance by less than SECANT_SHRINK falls short.
+                    let short = pending.is_secant_step() && after > SECANT_SHRINK * before;
+                    let shortfalls = if short { pending.secant_shortfalls + 1 } else { 0 };
                     // On exact measurements the regression's residual is the arm's curvature
                     // at the batch's scale, not noise: no floor.
                     let floor =
                         if self.config.noisy_measurements { SECANT_NOISE_FLOOR * pending.point_noise } else { 0.0 };
-                    if shrank && after > floor {
-                        next_secant = source.moved(
-                            &self.config,
-                            task,
-                            (previous, before_controller),
-                            (&reference, &self.controller),
-                        );
+                    if shortfalls <= SECANT_SHORTFALLS && after > floor {
+                        let from = (previous, before_controller);
+                        next_secant = source
+                            .corrected(&self.config, task, from, (&reference, &self.controller), Anchor::To)
+                            .map(|model| (model, self.epsilon, shortfalls));
                     }
                 }
             }
             self.reference = Some(reference);
+        } else if let (Some(task), true, Some((states, points)), Some(source), Some(current)) = (
+            self.config.task_model(),
+            pending.is_secant_step(),
+            rollouts,
+            &pending.secant_model,
+            self.reference.as_ref(),
+        ) {
+            // A rejected secant step still measured the arm along its move: the model learns
+            // it, stays where the arm is, and retries once at a smaller bound; not after
+            // another shortfall (the model has then misled twice in a row).
+            if pending.secant_shortfalls == 0 {
+                let rejected = Reference::row(&self.config, task, 0, states, points);
+                let tried = (&rejected, &pending.candidates[0].controller);
+                next_secant = source
+                    .corrected(&self.config, task, (current, &self.controller), tried, Anchor::From)
+                    .map(|model| (model, SECANT_RETRY * self.epsilon, 1));
+            }
         } else if accepted && self.config.task_model().is_none() {
             if let Some(floored) = exploration::floor_for_noise(&self.controller, pending.state_noise)? {
                 self.controller = floored;
@@ -616,10 +639,10 @@ impl Learner {
             self.iteration += 1;
         }
         self.rollouts += pending.batch_size + count;
-        if let Some(secant) = next_secant {
-            // The next step, on the corrected model: one candidate at the current bound (a
-            // model that yields none leaves the next iteration to a batch).
-            if let Ok(candidates) = self.solve_candidates(&secant.model, vec![self.epsilon]) {
+        if let Some((secant, next_epsilon, next_shortfalls)) = next_secant {
+            // The next step, on the corrected model: one candidate at the current bound, or
+            // the retry's (a model that yields none leaves the next iteration to a batch).
+            if let Ok(candidates) = self.solve_candidates(&secant.model, vec![next_epsilon]) {
                 self.pending = Some(Pending {
                     with_baseline: false,
                     candidates,
@@ -629,6 +652,7 @@ impl Learner {
                     point_noise: pending.point_noise,
                     state_noise: pending.state_noise,
                     secant_model: Some(secant),
+                    secant_shortfalls: next_shortfalls,
                 });
             }
         }
@@ -1172,6 +1196,47 @@ mod tests {
         let mut stopped = read.clone();
         assert!(matches!(stopped.remeasure_baseline(), Err(CoreError::Protocol { .. })));
         assert!(stopped.end_secant_steps() && !stopped.awaits_evaluation() && !stopped.end_secant_steps());
+    }
+
+    #[test]
+    fn a_rejected_secant_step_is_retried_once_at_a_smaller_bound() {
+        let x0 = [10.0, 20.0];
+        let mut checked = false;
+        two_link_run(true, &mut |l| {
+            if checked {
+                return;
+            }
+            checked = true;
+            // Report every secant step no better than the current controller.
+            let reject = |l: &mut Learner| {
+                let (mut states, mut points) = (vec![], vec![]);
+                let candidate = &l.candidates()[0];
+                let mut u = vec![0.0; 2];
+                candidate.act_into(0, &x0, None, &mut u);
+                states.extend(x0.iter().chain(u.iter()));
+                points.extend(two_link(&x0).iter().chain(two_link(&u).iter()));
+                let worse = l.baseline_cost.unwrap() + 1.0;
+                l.evaluate(&[0.0, worse], 1, Some((&states, &points))).unwrap()
+            };
+            let mut probe = l.clone();
+            let (epsilon, controller, reference) = (probe.epsilon(), probe.controller.clone(), probe.reference.clone());
+            let first_try = probe.pending.as_ref().unwrap().candidates[0].clone();
+            let update = reject(&mut probe);
+            assert_eq!(update.accepted, Some(false));
+            assert_eq!((&probe.controller, &probe.reference, probe.epsilon()), (&controller, &reference, epsilon));
+            // The retry: one candidate at SECANT_RETRY of the bound, on the model corrected
+            // along the rejected move, from where the arm still is.
+            let retry = probe.pending.as_ref().expect("a retry");
+            assert!(retry.is_secant_step() && retry.secant_shortfalls == 1);
+            assert_eq!(retry.candidates.len(), 1);
+            assert_eq!(retry.candidates[0].epsilon, SECANT_RETRY * epsilon);
+            assert_ne!(retry.candidates[0].controller, first_try.controller);
+            // A second rejection in a row ends the secant steps: the next iteration samples.
+            reject(&mut probe);
+            assert!(!probe.awaits_evaluation());
+            assert_eq!(probe.iteration(), l.iteration());
+        });
+        assert!(checked, "a secant step was pending");
     }
 
     #[test]

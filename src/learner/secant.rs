@@ -6,9 +6,13 @@
 //! nonlinearity of the arm still cuts short, so the step's own rollout is worth most of a new
 //! batch: Broyden's rank-one update `G += (dp - G dx) dx' / |dx|^2` makes the model exact
 //! along the move (the new reference's tool points and states), and the rest of it is the
-//! batch's. The same update corrects each step's dynamics. The learner keeps taking such steps
-//! while each one shrinks the distance to at most [`SECANT_SHRINK`] of the last; the first one
-//! that does not ends the run of secant steps, and the next iteration samples a batch.
+//! batch's. The same update corrects each step's dynamics. A step that is not kept (its
+//! rollout is no better) has still measured the arm along its move: the model learns that move,
+//! stays linearised where the arm is, and the step is retried at [`SECANT_RETRY`] of the bound.
+//! A step falls short when it is not kept or shrinks the distance by less than
+//! [`SECANT_SHRINK`]; the learner keeps taking secant steps through [`SECANT_SHORTFALLS`]
+//! shortfalls in a row (a rejection only right after a step that did not fall short), and then
+//! the next iteration samples a batch.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -20,15 +24,26 @@ use crate::model::LocalModel;
 use crate::regression::task_step_cost;
 use crate::serialize;
 
-/// A secant step is followed by another while it brings the distance to at most this fraction
-/// of the distance before it (measured on the iiwa, 20 seeds of S and R: 0.5 and 0.8 within a
-/// few rollouts of each other; a step that shrinks it less is taken but ends the secant run).
+/// A secant step falls short when it brings the distance to more than this fraction of the
+/// distance before it (measured on the iiwa, 20 seeds of S and R: 0.5 and 0.8 within a few
+/// rollouts of each other).
 pub const SECANT_SHRINK: f64 = 0.8;
+
+/// Secant steps in a row may fall short (be rejected, or shrink the distance by less than
+/// [`SECANT_SHRINK`]) this many times before the next iteration samples a batch (measured on
+/// the kinematic iiwa, seeds 0-199 of S, median (worst) rollouts: none 39 (52), one 33 (73),
+/// two 33 (55); 199, 198 and 196 of 200 reached 0.1 mm, the misses held at a joint limit).
+pub const SECANT_SHORTFALLS: usize = 2;
+
+/// A rejected secant step is retried at this fraction of the bound, on the model corrected
+/// along the rejected move (0.5 and 0.1 measured within a rollout of it).
+pub const SECANT_RETRY: f64 = 0.25;
 
 /// On noisy measurements secant steps stop where the distance is within this many times the
 /// tool points' noise about the batch's regression: there the differences of two measurements
-/// are mostly noise.
-pub const SECANT_NOISE_FLOOR: f64 = 10.0;
+/// are mostly noise (measured under arm-like noise, R: 10 times 40.5 rollouts, 5 times 36.5,
+/// 3 times 37.5, all 20/20 truly within 0.1 mm).
+pub const SECANT_NOISE_FLOOR: f64 = 5.0;
 
 /// The model a secant step is solved on, and the tool points' Jacobians it was built from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,14 +57,15 @@ pub(super) struct SecantModel {
 
 impl SecantModel {
     /// The model corrected along the move from the rollout `from` of the controller `before`
-    /// to the rollout `to` of `after` (both noise-free), linearised at `to`; `None` when the
-    /// move is too small to tell a direction.
-    pub fn moved(
+    /// to the rollout `to` of `after` (both noise-free), linearised at the `anchor` end;
+    /// `None` when the move is too small to tell a direction.
+    pub fn corrected(
         &self,
         config: &Config,
         task: &TaskConfig,
         (from, before): (&Reference, &LinearGaussian),
         (to, after): (&Reference, &LinearGaussian),
+        anchor: Anchor,
     ) -> Option<Self> {
         let (n, horizon) = (config.x0.len(), config.horizon);
         let width = task.targets.len();
@@ -67,22 +83,25 @@ impl SecantModel {
         let mut jacobians = self.jacobians.clone();
         let target = DVector::from_column_slice(&task.targets);
         for (t, jacobian) in jacobians.iter_mut().enumerate() {
-            // Dynamics x_{t+1} = F z_t + f, corrected along the move and through `to`, in the
+            // Dynamics x_{t+1} = F z_t + f, corrected along the move and through the anchor, in the
             // columns the fit kept: a start that differs between the two rollouts (the arm
             // staying where it was) must not gain an influence the batch did not give it.
             let (z_from, z_to) = (joint(from, before, t), joint(to, after, t));
             let f_mat = &mut model.dyn_matrix[t];
             let kept = |j: usize| f_mat.column(j).iter().any(|v| *v != 0.0);
             let dz = DVector::from_fn(z_to.len(), |j, _| if kept(j) { z_to[j] - z_from[j] } else { 0.0 });
-            let dy = state(to, t + 1) - state(from, t + 1);
-            broyden(f_mat, &dz, &dy)?;
-            model.dyn_offset[t] = state(to, t + 1) - &*f_mat * &z_to;
-            // The tool points at step t + 1, and their cost linearised at `to`.
             let dx = state(to, t + 1) - state(from, t + 1);
+            broyden(f_mat, &dz, &dx)?;
+            let (anchor, z_anchor) = match anchor {
+                Anchor::From => (from, &z_from),
+                Anchor::To => (to, &z_to),
+            };
+            model.dyn_offset[t] = state(anchor, t + 1) - &*f_mat * z_anchor;
+            // The tool points at step t + 1, and their cost linearised at the anchor.
             let dp = points(to, t + 1) - points(from, t + 1);
             broyden(jacobian, &dx, &dp)?;
             let (hessian, linear) =
-                task_step_cost(jacobian, &state(to, t + 1), &points(to, t + 1), &target, task.v, task.alpha);
+                task_step_cost(jacobian, &state(anchor, t + 1), &points(anchor, t + 1), &target, task.v, task.alpha);
             if t + 1 == horizon {
                 model.final_xx = hessian;
                 model.final_x = linear;
@@ -94,6 +113,15 @@ impl SecantModel {
         let finite = model.values().chain(jacobians.iter().flat_map(|j| j.iter().copied())).all(f64::is_finite);
         finite.then_some(Self { model, jacobians })
     }
+}
+
+/// Which end of a move the corrected model is linearised at.
+#[derive(Clone, Copy)]
+pub(super) enum Anchor {
+    /// Where the move started: a tried move that was not kept (the arm stays there).
+    From,
+    /// Where the move ended: a kept move.
+    To,
 }
 
 /// `a += (dy - a dx) dx' / |dx|^2`, in place; `None` for no move (below 1e-12 in every
@@ -111,6 +139,69 @@ fn broyden(a: &mut DMatrix<f64>, dx: &DVector<f64>, dy: &DVector<f64>) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A model of `x1 = F (x0, u) + f` with tool points `p1 = J x1` on two joints, one step.
+    fn two_joint_case() -> (Config, TaskConfig, SecantModel) {
+        let mut config = Config::new(DVector::zeros(2), crate::regression::CostModel::Task);
+        config.horizon = 1;
+        let task = TaskConfig::new(vec![300.0, 400.0, 0.0]);
+        let f_mat = DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 1.0, 0.1, 0.0, 0.0, -0.2, 0.9]);
+        let zeros = |r, c| DMatrix::zeros(r, c);
+        let model = LocalModel {
+            dyn_matrix: vec![f_mat],
+            dyn_offset: vec![DVector::zeros(2)],
+            dyn_cov: vec![zeros(2, 2)],
+            cost_zz: vec![zeros(4, 4)],
+            cost_z: vec![DVector::zeros(4)],
+            final_xx: zeros(2, 2),
+            final_x: DVector::zeros(2),
+            x0_mean: DVector::zeros(2),
+            x0_cov: zeros(2, 2),
+        };
+        let jacobian = DMatrix::from_row_slice(3, 2, &[8.0, -1.0, 2.0, 7.0, 0.0, 0.0]);
+        (config, task, SecantModel { model, jacobians: vec![jacobian] })
+    }
+
+    fn rollout(x1: [f64; 2], p1: [f64; 3], u: [f64; 2]) -> (Reference, LinearGaussian) {
+        let reference = Reference { states: vec![0.0, 0.0, x1[0], x1[1]], points: [[0.0; 3], p1].concat() };
+        let controller = LinearGaussian::new(
+            vec![DMatrix::zeros(2, 2)],
+            vec![DVector::from_column_slice(&u)],
+            vec![DMatrix::identity(2, 2)],
+        )
+        .unwrap();
+        (reference, controller)
+    }
+
+    #[test]
+    fn a_probe_corrects_the_model_like_a_move_but_stays_where_the_arm_is() {
+        let (config, task, secant) = two_joint_case();
+        let (from, before) = rollout([10.0, 20.0], [60.0, 150.0, 0.0], [10.0, 20.0]);
+        let (to, after) = rollout([14.0, 21.0], [95.0, 165.0, 1.0], [13.0, 24.0]);
+        let moved = secant.corrected(&config, &task, (&from, &before), (&to, &after), Anchor::To).unwrap();
+        let probed = secant.corrected(&config, &task, (&from, &before), (&to, &after), Anchor::From).unwrap();
+        assert_eq!(moved.jacobians, probed.jacobians);
+        assert_eq!(moved.model.dyn_matrix, probed.model.dyn_matrix);
+        // Exact along the move: the tool points' and the dynamics' differences.
+        let jacobian = &probed.jacobians[0];
+        let step = DVector::from_vec(vec![4.0, 1.0]);
+        assert!((jacobian * &step - DVector::from_vec(vec![35.0, 15.0, 1.0])).amax() < 1e-9);
+        let f_mat = &probed.model.dyn_matrix[0];
+        let z = |x: [f64; 2], u: [f64; 2]| DVector::from_vec(vec![x[0], x[1], u[0], u[1]]);
+        let (z_from, z_to) = (z([0.0, 0.0], [10.0, 20.0]), z([0.0, 0.0], [13.0, 24.0]));
+        assert!((f_mat * (&z_to - &z_from) - &step).amax() < 1e-9);
+        // Each passes through its own anchor, and linearises the cost there.
+        let x1 = |v: [f64; 2]| DVector::from_vec(v.to_vec());
+        assert!((f_mat * &z_to + &moved.model.dyn_offset[0] - x1([14.0, 21.0])).amax() < 1e-9);
+        assert!((f_mat * &z_from + &probed.model.dyn_offset[0] - x1([10.0, 20.0])).amax() < 1e-9);
+        let target = DVector::from_column_slice(&task.targets);
+        let at = |x: [f64; 2], p: [f64; 3]| {
+            task_step_cost(jacobian, &x1(x), &DVector::from_vec(p.to_vec()), &target, task.v, task.alpha)
+        };
+        assert_eq!((probed.model.final_xx.clone(), probed.model.final_x.clone()), at([10.0, 20.0], [60.0, 150.0, 0.0]));
+        assert_eq!((moved.model.final_xx.clone(), moved.model.final_x.clone()), at([14.0, 21.0], [95.0, 165.0, 1.0]));
+        assert_ne!(moved.model.final_x, probed.model.final_x);
+    }
 
     #[test]
     fn broyden_makes_the_map_exact_along_the_move_and_keeps_it_across() {
