@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-from ilqg_rs.envs import IiwaPositioning
+from ilqg_rs.envs import IiwaPositioning, MeasurementNoise
+from ilqg_rs.runlog import RunLog
 
 
 def task_learner(env, seed, **options):
@@ -97,3 +98,25 @@ def test_secant_steps_lend_a_varying_start_no_influence():
     assert np.abs(learner.controller.K).max() == 0.0
     exact = IiwaPositioning.situation("R", mode="physics", n_threads=1)
     assert float(exact.rollouts(learner.controller, np.zeros((1, 1, 7))).true_distances[0, -1]) < 0.1
+
+
+def test_on_noisy_measurements_secant_steps_go_on_below_the_tolerance(tmp_path):
+    # A success measured just below the tolerance seldom survives its confirmation: on noisy
+    # measurements the steps go on until the kept distance is below NOISY_SECANT_END of it.
+    goal = ilqg_rs.loop.NOISY_SECANT_END * 0.1
+    below_tolerance = 0
+    for seed in range(8):
+        env = IiwaPositioning.situation("R", noise=MeasurementNoise.arm_like(), noise_seed=seed, n_threads=1)
+        log = tmp_path / f"run{seed}.jsonl"
+        history = ilqg_rs.learn(env, task_learner(env, seed), progress=False, log=log)
+        assert history.converged
+        kept: dict[int, float] = {}  # the best measured distance of each iteration so far
+        for record in RunLog(log).records:
+            if record.get("phase") not in ("candidate", "secant"):
+                continue
+            iteration, distance = record["iteration"], float(record["distances"][-1])
+            if record["phase"] == "secant":
+                assert kept[iteration] >= goal
+                below_tolerance += kept[iteration] < 0.1
+            kept[iteration] = min(kept.get(iteration, np.inf), distance)
+    assert below_tolerance > 0

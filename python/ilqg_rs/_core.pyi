@@ -470,10 +470,10 @@ class Learner:
             the tool points' Jacobians) proposes the next step, a single candidate in
             ``candidates``; a step not kept corrects the model along its move too and is
             retried once at a quarter of the epsilon. Secant steps go on through two in a row
-            that fall short (not kept, or leaving more than 0.8 of the distance) and, on noisy
-            measurements, while the distance stays above 5 times the tool points' noise;
-            then the next iteration samples a batch. None for
-            the recommended value (on for "task"; the other models have no tool points).
+            that fall short (not kept, or leaving more than 0.8 of the distance); then the
+            next iteration samples a batch (``learn`` also ends them at the tolerance, on
+            noisy measurements at half of it). None for the recommended value (on for
+            "task"; the other models have no tool points).
 
     Raises:
         ValueError: an out-of-range setting, an unknown name, a wrong shape or NaN/Inf,

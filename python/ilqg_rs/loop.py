@@ -39,6 +39,14 @@ __all__ = ["bounds_from_environment", "cost_settings", "learn", "run_settings"]
 
 Row = dict[str, Any]
 
+#: On noisy measurements secant steps go on below the tolerance until the measured distance
+#: is below this fraction of it (or they end on their own): a success measured just below the
+#: tolerance seldom survives its confirmation, and a refuted one costs up to
+#: ``max_confirmations`` rollouts and a batch, one more secant step a single rollout
+#: (arm-like noise, 60 seeds, median rollouts S / R: 1.0: 40 / 36, 0.7: 40 / 34.5, 0.5: 39 /
+#: 34.5, 0.3: 41 / 36.5).
+NOISY_SECANT_END = 0.5
+
 
 def learn(
     env: Environment,
@@ -499,13 +507,15 @@ class _Run:
 
     def secant_steps(self, iteration: int, measured: float | None) -> tuple[float | None, tuple[int, int]]:
         """The secant steps the learner proposes after its line search, one noise-free rollout
-        each, until it proposes none or one reaches the tolerance. Returns the noise-free
+        each, until it proposes none or one reaches the tolerance (on noisy measurements
+        ``NOISY_SECANT_END`` of it). Returns the noise-free
         distance of the controller kept (``measured`` if no step was accepted) and the steps
         run and accepted."""
         learner = self.learner
         steps = accepted = 0
+        goal = self.tolerance if self.confirmation.exact else NOISY_SECANT_END * self.tolerance
         while learner.awaits_evaluation:
-            if measured is not None and measured < self.tolerance:
+            if measured is not None and measured < goal:
                 learner.end_secant_steps()
                 break
             (candidate,) = learner.candidates

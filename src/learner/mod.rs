@@ -54,7 +54,7 @@ use bounded::{solve_within_bounds, Searches};
 pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
 use reuse::{Merged, PastBatch};
 use secant::{Anchor, SecantModel};
-pub use secant::{SECANT_NOISE_FLOOR, SECANT_RETRY, SECANT_SHORTFALLS, SECANT_SHRINK};
+pub use secant::{SECANT_RETRY, SECANT_SHORTFALLS, SECANT_SHRINK};
 pub use task::Reference;
 
 /// Version of the serialised learner state ([`Learner::to_json`]); bump when its layout
@@ -598,11 +598,10 @@ impl Learner {
                     // A step that shrinks the distance by less than SECANT_SHRINK falls short.
                     let short = pending.is_secant_step() && after > SECANT_SHRINK * before;
                     let shortfalls = if short { pending.secant_shortfalls + 1 } else { 0 };
-                    // On exact measurements the regression's residual is the arm's curvature
-                    // at the batch's scale, not noise: no floor.
-                    let floor =
-                        if self.config.noisy_measurements { SECANT_NOISE_FLOOR * pending.point_noise } else { 0.0 };
-                    if shortfalls <= SECANT_SHORTFALLS && after > floor {
+                    // No floor for noisy measurements: where noise dominates the steps fall
+                    // short and end on their own, and a floor from the regression's residual
+                    // (mostly the arm's curvature at the batch's scale) ended them too early.
+                    if shortfalls <= SECANT_SHORTFALLS {
                         let from = (previous, before_controller);
                         next_secant = source
                             .corrected(&self.config, task, from, (&reference, &self.controller), Anchor::To)

@@ -39,12 +39,6 @@ pub const SECANT_SHORTFALLS: usize = 2;
 /// along the rejected move (0.5 and 0.1 measured within a rollout of it).
 pub const SECANT_RETRY: f64 = 0.25;
 
-/// On noisy measurements secant steps stop where the distance is within this many times the
-/// tool points' noise about the batch's regression: there the differences of two measurements
-/// are mostly noise (measured under arm-like noise, R: 10 times 40.5 rollouts, 5 times 36.5,
-/// 3 times 37.5, all 20/20 truly within 0.1 mm).
-pub const SECANT_NOISE_FLOOR: f64 = 5.0;
-
 /// The model a secant step is solved on, and the tool points' Jacobians it was built from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
