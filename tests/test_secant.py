@@ -10,6 +10,7 @@ import pytest
 
 import ilqg_rs
 from ilqg_rs.envs import IiwaPositioning, MeasurementNoise
+from ilqg_rs.loop import NOISY_SECANT_END
 from ilqg_rs.runlog import RunLog
 
 
@@ -103,7 +104,7 @@ def test_secant_steps_lend_a_varying_start_no_influence():
 def test_on_noisy_measurements_secant_steps_go_on_below_the_tolerance(tmp_path):
     # A success measured just below the tolerance seldom survives its confirmation: on noisy
     # measurements the steps go on until the kept distance is below NOISY_SECANT_END of it.
-    goal = ilqg_rs.loop.NOISY_SECANT_END * 0.1
+    goal = NOISY_SECANT_END * 0.1
     below_tolerance = 0
     for seed in range(8):
         env = IiwaPositioning.situation("R", noise=MeasurementNoise.arm_like(), noise_seed=seed, n_threads=1)

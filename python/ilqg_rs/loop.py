@@ -508,9 +508,8 @@ class _Run:
     def secant_steps(self, iteration: int, measured: float | None) -> tuple[float | None, tuple[int, int]]:
         """The secant steps the learner proposes after its line search, one noise-free rollout
         each, until it proposes none or one reaches the tolerance (on noisy measurements
-        ``NOISY_SECANT_END`` of it). Returns the noise-free
-        distance of the controller kept (``measured`` if no step was accepted) and the steps
-        run and accepted."""
+        ``NOISY_SECANT_END`` of it). Returns the noise-free distance of the controller kept
+        (``measured`` if no step was accepted) and the steps run and accepted."""
         learner = self.learner
         steps = accepted = 0
         goal = self.tolerance if self.confirmation.exact else NOISY_SECANT_END * self.tolerance

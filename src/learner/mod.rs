@@ -598,9 +598,9 @@ impl Learner {
                     // A step that shrinks the distance by less than SECANT_SHRINK falls short.
                     let short = pending.is_secant_step() && after > SECANT_SHRINK * before;
                     let shortfalls = if short { pending.secant_shortfalls + 1 } else { 0 };
-                    // No floor for noisy measurements: where noise dominates the steps fall
-                    // short and end on their own, and a floor from the regression's residual
-                    // (mostly the arm's curvature at the batch's scale) ended them too early.
+                    // Noisy measurements too: where the noise dominates, the steps fall short
+                    // and end here (the regression's residual, mostly the arm's curvature at
+                    // the batch's scale, is no floor for them).
                     if shortfalls <= SECANT_SHORTFALLS {
                         let from = (previous, before_controller);
                         next_secant = source
