@@ -34,14 +34,14 @@ STATE_VARIANTS = {
     "sample reuse (strength 1, width 3°)": {"reuse": 1.0},
 }
 TASK_VARIANTS = {
-    "recommended (T = 1, N = 9, eps x 1, 1/4, growth 8, reset at 100 mm, limits, reuse 1 at 3°, secant steps)": {},
+    "recommended (T = 1, N = 8, eps x 1, 1/4, growth 8, reset at 100 mm, limits, reuse 1 at 3°, secant steps)": {},
     "no secant steps": {"secant": False},
     "no secant steps, no sample reuse": {"secant": False, "reuse": 0.0},
     "no sample reuse": {"reuse": 0.0},
     "sample reuse, width 1°": {"reuse_width": 1.0},
     "sample reuse, width 10°": {"reuse_width": 10.0},
     "sample reuse, strength 2": {"reuse": 2.0},
-    "N = 8": {"n_samples": 8},
+    "N = 9": {"n_samples": 9},
     "N = 10": {"n_samples": 10},
     "N = 20": {"n_samples": 20},
     "eps x 1, 1/4, 1/16": {"line_search_factors": [1, 0.25, 0.0625]},

@@ -78,13 +78,15 @@ def test_dry_run_prints_the_envelope_first_commands_and_predicted_motion_time_an
     assert server.moves == [] and not any(c.startswith(("jp_", "doPTP")) for c in server.commands)
     found = re.search(r"predicted motion time of the next batch: (\S+) s in (\d+) moves", done.stdout)
     assert found and "override 25 %" in done.stdout
-    assert "N = 9 (next batch 9, sample reuse 1)" in done.stdout
-    # the same prediction, computed here: N rollouts of a move back to x0 and T = 1 move out
+    # the start pose's rollout, known without moving, is one sample of the first fit
+    assert "N = 9 (next batch 8, sample reuse 1)" in done.stdout
+    # the same prediction, computed here: 8 rollouts of a move back to x0 and T = 1 move out
     limits = fake_arm().joint_limits
     envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + 5, limits[:, 1] - 5, max_step=60.0, center=X0, max_distance=90.0)
     arm = KstArm("127.0.0.1", target=[-600.0, 400.0, 750.0], x0=X0, envelope=envelope, connect=False)
     learner = ilqg_rs.Learner(X0, cost_model="task", targets=arm.target_points, seed=0, envelope=envelope)
-    noise = learner.sample_noise()
+    learner.noisy_measurements = True
+    noise = learner.sample_noise(8)
     x, seconds = X0, 0.0
     for i in range(len(noise)):
         u = arm.wire_command(learner.controller.act(0, X0, noise[i, 0]), X0)[0]

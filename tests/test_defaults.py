@@ -20,7 +20,7 @@ def test_the_core_decides_the_defaults_of_a_learner() -> None:
     state = ilqg_rs.Learner(x0, seed=0)
     assert state.u0.tolist() == x0 and (state.horizon, state.n_samples) == (3, 40)
     task = ilqg_rs.Learner(x0, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=0)
-    assert (task.horizon, task.n_samples, task.line_search_factors) == (1, 9, [1.0, 0.25])
+    assert (task.horizon, task.n_samples, task.line_search_factors) == (1, 8, [1.0, 0.25])
     assert (task.reuse, task.reuse_width, task.min_samples) == (1.0, 3.0, 3)
     assert (state.reuse, state.reuse_width, state.min_samples) == (0.0, 3.0, 3)
     envelope = ilqg_rs.SafetyEnvelope([-5.0] * 3, [5.0] * 3)

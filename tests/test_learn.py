@@ -554,16 +554,14 @@ def test_an_object_that_is_not_an_environment_is_a_type_error(env_s):
 
 def test_task_model_on_an_environment_with_batched_rollouts_only(env_r):
     # the tool points come with the batched rollouts only: the start pose's noise-free rollout
-    # is then run, not known without moving
+    # is then run as the first line search's baseline, not known without moving
     env = Exposing(env_r, *REQUIRED, "joint_limits", "rollouts", "exact_measurements")
     full = ilqg_rs.learn(env_r, task_learner(env_r, 0), progress=False)
     batched_only = ilqg_rs.learn(env, task_learner(env_r, 0), progress=False)
-    assert batched_only.converged
-    np.testing.assert_array_equal(batched_only.distances, full.distances)
-    # one more rollout: the first iteration's baseline (the start pose) is rolled out
-    assert [r["rollouts"] for r in batched_only.rows] == [full.rows[0]["rollouts"] + 1] + [
-        r["rollouts"] for r in full.rows[1:]
-    ]
+    assert batched_only.converged and batched_only.final_distance < 0.1
+    # unknown before the first batch, it spares that batch no sample (the next ones, one)
+    assert full.rows[0]["batch_size"] == 7 and batched_only.rows[0]["batch_size"] == 8
+    assert all(r["batch_size"] == 7 for r in batched_only.rows[1:])
 
 
 def test_task_model_needs_tool_points(env_r):

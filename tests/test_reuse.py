@@ -190,7 +190,100 @@ def test_reuse_reaches_the_target_with_smaller_batches(situation):
     assert history.converged and history.final_distance < 0.1
     assert true_final_distance(situation, learner.controller) < 0.1
     sizes = [row["batch_size"] for row in history.rows]
-    assert sizes[0] == 9 and all(learner.min_samples <= s <= 9 for s in sizes)
+    # the start pose's rollout, known without moving, is the first fit's eighth sample
+    assert learner.n_samples == 8 and sizes[0] == 7
+    assert all(learner.min_samples <= s <= 8 for s in sizes)
+
+
+def kernel_weights(learner, states, actions):
+    """Sample reuse's weights by hand: exp(-|u - (K x + k)|^2 / (2 width^2)) at T = 1."""
+    ctrl = learner.controller
+    mean = np.stack([ctrl.K[0] @ x + ctrl.k[0] for x in states[:, 0]])
+    return learner.reuse * np.exp(-((actions[:, 0] - mean) ** 2).sum(-1) / (2 * learner.reuse_width**2))
+
+
+def evaluate_all(env, learner):
+    """One noise-free rollout of each candidate, told to the learner; the rollouts."""
+    runs = env.rollouts(learner.candidates[0], np.zeros((1, 1, 7)))
+    for candidate in learner.candidates[1:]:
+        runs = ilqg_rs.Trajectories.concatenate([runs, env.rollouts(candidate, np.zeros((1, 1, 7)))])
+    learner.evaluate(ilqg_rs.distance_cost(runs.distances), states=runs.states, tool_points=runs.tool_points)
+    return runs
+
+
+def test_evaluated_rollouts_join_the_reused_samples_and_spare_one_sample():
+    env = IiwaPositioning.situation("R", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, secant=False)
+    batch = env.rollouts(learner.controller, learner.sample_noise())
+    costs = ilqg_rs.distance_cost(batch.distances)
+    learner.tell(batch.states, batch.actions, costs, tool_points=batch.tool_points)
+    candidates = learner.candidates
+    runs = evaluate_all(env, learner)
+    # the batch, then each evaluated rollout (its action its controller's mean command)
+    assert learner.reuse_weights.shape == (8 + len(candidates),)
+    commands = np.stack([c.act(0, x) for c, x in zip(candidates, runs.states[:, 0], strict=True)])[:, None]
+    states = np.concatenate([batch.states, runs.states])
+    expected = kernel_weights(learner, states, np.concatenate([batch.actions, commands]))
+    np.testing.assert_allclose(learner.reuse_weights, expected, rtol=1e-12, atol=1e-300)
+    # the kept candidate is the current controller: its rollout weighs a whole sample
+    ctrl = learner.controller
+    kept = [i for i, c in enumerate(candidates) if np.array_equal(c.k, ctrl.k) and np.array_equal(c.K, ctrl.K)]
+    assert kept and learner.reuse_weights[8 + kept[0]] == pytest.approx(1.0, abs=1e-12)
+    credit = expected[:8].sum() + min(1.0, expected[8:].sum())
+    assert learner.batch_size == max(learner.min_samples, 8 - int(np.floor(credit + 1e-6))) == 7
+
+
+def test_observed_rollouts_join_the_first_fit_once():
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    start = env.rollouts(learner.controller, np.zeros((1, 1, 7)))  # commands x0: stays there
+    told = (start.states, start.actions, ilqg_rs.distance_cost(start.distances))
+    learner.observe(*told, tool_points=start.tool_points)
+    np.testing.assert_allclose(learner.reuse_weights, [1.0])
+    assert learner.batch_size == 7 and learner.sample_noise().shape == (7, 1, 7)
+    learner.observe(*told, tool_points=start.tool_points)  # the same measurement again
+    assert learner.reuse_weights.shape == (1,)
+    # a second measured rollout near x0 weighs in, but measured rollouts spare one sample
+    near = env.rollouts(learner.controller, np.full((1, 1, 7), 0.5))
+    learner.observe(near.states, near.actions, ilqg_rs.distance_cost(near.distances), tool_points=near.tool_points)
+    assert learner.reuse_weights.shape == (2,) and learner.reuse_weights.sum() > 1.5
+    assert learner.batch_size == 7
+    # they are saved with the learner
+    assert pickle.loads(pickle.dumps(learner)) == learner
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: {**a, "states": a["states"][:, :1]}, "states"),
+        (lambda a: {**a, "actions": a["actions"][..., :3]}, "actions"),
+        (lambda a: {**a, "costs": np.full_like(a["costs"], np.nan)}, "costs"),
+        (lambda a: {**a, "tool_points": None}, "tool_points"),
+        (lambda a: {**a, "tool_points": a["tool_points"][:, :, :, :2]}, "tool_points"),
+        (lambda a: {**a, "tool_points": np.full_like(a["tool_points"], np.inf)}, "tool_points"),
+    ],
+)
+def test_bad_observations_are_value_errors(change, message):
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    start = env.rollouts(learner.controller, np.zeros((1, 1, 7)))
+    arrays = dict(
+        states=start.states,
+        actions=start.actions,
+        costs=ilqg_rs.distance_cost(start.distances),
+        tool_points=start.tool_points,
+    )
+    with pytest.raises(ValueError, match=message):
+        learner.observe(**change(arrays))
+    assert learner.reuse_weights.shape == (0,)
+
+
+def test_observing_without_reuse_is_a_value_error():
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, reuse=0.0)
+    start = env.rollouts(learner.controller, np.zeros((1, 1, 7)))
+    with pytest.raises(ValueError, match="reuse"):
+        learner.observe(start.states, start.actions, ilqg_rs.distance_cost(start.distances), start.tool_points)
 
 
 def test_reuse_under_arm_like_noise_is_confirmed_and_true():
@@ -206,11 +299,13 @@ def test_reused_samples_from_other_starts_lend_the_start_no_influence():
     # Staying where the last rollout ended, the starts of reused samples spread over tens of
     # degrees; the start's columns are kept only when the new batch alone determines them, so
     # the kinematic arm's controller keeps no feedback on the start and works from x0 too.
-    # Without secant steps, so that the batches near the target reuse their predecessors.
+    # Without secant steps and with a wide kernel, so that the batches near the target reuse
+    # their predecessors (the evaluated rollouts alone spare a batch one sample).
     env = IiwaPositioning.situation("R", n_threads=1, between_rollouts="stay")
-    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, secant=False)
+    options = dict(secant=False, reuse_width=6.0)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, **options)
     history = ilqg_rs.learn(env, learner, progress=False, start_tolerance=np.inf)
-    assert history.converged and min(row["batch_size"] for row in history.rows) < 9
+    assert history.converged and min(row["batch_size"] for row in history.rows) < learner.n_samples - 1
     assert np.abs(learner.controller.K).max() == 0.0
     assert true_final_distance("R", learner.controller) < 0.1
 

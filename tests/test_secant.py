@@ -45,7 +45,8 @@ def test_secant_steps_save_rollouts_and_are_counted(situation):
 
 def test_a_secant_step_waits_for_its_evaluation():
     env = IiwaPositioning.situation("R", n_threads=1)
-    learner = task_learner(env, 0)
+    # Driven by hand, without observing the start: a batch of 9 gives the scenario below.
+    learner = task_learner(env, 0, n_samples=9)
     zeros = np.zeros((1, 1, 7))
     batch = env.rollouts(learner.controller, learner.sample_noise())
     learner.tell(batch.states, batch.actions, ilqg_rs.distance_cost(batch.distances), tool_points=batch.tool_points)

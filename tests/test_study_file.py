@@ -35,11 +35,14 @@ def run(path: Path, grid=GRID, **kw):
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
-    """A finished study of two runs: its file's lines and its frame."""
+    """A finished study of two runs: its file's lines and its frame. The lines are in the
+    order of the grid, not of whichever run finished first: the first one converges."""
     path = tmp_path_factory.mktemp("study") / "study.jsonl"
     frame, calls = run(path)
     assert calls == 2
-    return path.read_text().splitlines(), frame
+    lines = sorted(path.read_text().splitlines(), key=lambda line: json.loads(line)["cov_ini"])
+    assert json.loads(lines[0])["converged"]
+    return lines, frame
 
 
 def edit(line: str, **changes) -> str:

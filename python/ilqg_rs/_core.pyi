@@ -584,12 +584,14 @@ class Learner:
     def noisy_measurements(self, noisy: bool) -> None: ...
     @property
     def batch_size(self) -> int:
-        """How many rollouts the next batch needs: ``n_samples``, fewer while reused samples
-        weigh in (``tell`` refuses a smaller batch then)."""
+        """How many rollouts the next batch needs: ``n_samples``, less the reused samples'
+        weight (the rollouts evaluated or observed count for one sample at most, together),
+        but at least ``min_samples`` (``tell`` refuses a smaller batch then)."""
     @property
     def reuse_weights(self) -> _Array:
-        """The weights of the kept past samples in the next fit (M,), oldest batch first,
-        samples in batch order; empty without reuse or before the first batch."""
+        """The weights of the kept past samples in the next fit (M,): the batches and the
+        evaluated and observed rollouts, oldest first, samples in their order; empty without
+        reuse or before the first batch or observation."""
     @property
     def cov_ini(self) -> float:
         """The initial exploration variance."""
@@ -710,6 +712,29 @@ class Learner:
             NotPositiveDefinite: no eta up to ``ETA_MAX`` gives a PD Q_uu.
             EtaSearchError: no eta meets the KL bound.
         """
+    def observe(
+        self,
+        states: ArrayLike,
+        actions: ArrayLike,
+        costs: ArrayLike,
+        tool_points: ArrayLike | None = None,
+    ) -> None:
+        """Rollouts measured outside the learner's batches and evaluations (the start pose's,
+        known without moving; those of an earlier run) join the reused samples of the next
+        fits, weighted like the others; together with the evaluated rollouts they spare the
+        next batch one sample at most. ``learn`` observes the start pose's rollout before the
+        first batch; ``evaluate`` keeps its rollouts itself.
+
+        Args:
+            states: (N, T+1, n).
+            actions: (N, T, m), as commanded.
+            costs: (N, T+1), ``costs[:, t]`` the measured cost of ``states[:, t]``.
+            tool_points: (N, T+1, P, 3), required by the "task" model.
+
+        Raises:
+            ValueError: sample reuse is off (``reuse = 0``), a wrong shape, NaN/Inf, or
+                missing ``tool_points`` for the "task" model.
+        """
     def evaluate(
         self,
         costs: ArrayLike,
@@ -726,7 +751,8 @@ class Learner:
                 at least one candidate besides the current controller.
             states: (C, T+1, n) of those rollouts, required by the "task" model.
             tool_points: (C, T+1, P, 3) of those rollouts, required by the "task" model.
-                ``states`` and ``tool_points`` are used only when both are given.
+                ``states`` and ``tool_points`` are used only when both are given; with sample
+                reuse the rollouts then join the reused samples (as ``observe`` would).
 
         Returns:
             The iteration's record, ``accepted`` True or False.

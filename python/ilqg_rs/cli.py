@@ -300,7 +300,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
     import ilqg_rs
     from ilqg_rs.arm import ArmError, ArmStartMismatch, KstArm
     from ilqg_rs.environment import declares_exact_measurements
-    from ilqg_rs.loop import bounds_from_environment, run_settings
+    from ilqg_rs.loop import before_first_batch, bounds_from_environment, run_settings
     from ilqg_rs.runlog import RunLogLocked, check_log
 
     # 1. The run log, before anything is connected.
@@ -390,7 +390,8 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
         learner_now.__setstate__(state)
         print(f"resuming the run logged in {args.log} ({done} iterations done); the arm first returns to x0")
     else:
-        learner_now = learner
+        # What the first batch will be: with sample reuse the start's rollout is one sample.
+        learner_now = before_first_batch(arm, learner, x0)
     print("safety envelope (every command is clipped into it before it is sent):")
     print(_envelope_table(envelope, x0))
     print(

@@ -78,7 +78,7 @@ class Learner(_core.Learner):
         x0: the start state ``(n,)`` (degrees for the iiwa).
         horizon, n_samples: ``T`` and ``N``; None takes the recommended values of the cost model
             (``"state"``/``"state_action"``: T = 3, N = 40, or N = 60 on noisy measurements;
-            ``"task"``: T = 1, N = 9).
+            ``"task"``: T = 1, N = 8, or N = 9 on noisy measurements).
         cov_ini: the initial exploration variance ``S_t = cov_ini I`` (degrees²).
         epsilon: the initial KL bound.
         step_rule: ``"line_search"`` (default, measured best), ``"paper"`` or ``"gps"``.
@@ -103,7 +103,8 @@ class Learner(_core.Learner):
         envelope: an ``ilqg_rs.SafetyEnvelope``: every controller the learner hands out
             (``controller``, ``candidates``) applies it in ``act``, and the mean commands stay
             inside its box (``max_step`` and ``max_distance`` too) at each step.
-        reuse, reuse_width, min_samples: sample reuse: the last 8 batches join every fit, a
+        reuse, reuse_width, min_samples: sample reuse: the last 8 batches' worth of samples (the
+            batches, the evaluated rollouts and those ``observe`` is given) join every fit, a
             past sample weighing ``reuse * exp(-rho / (2 reuse_width^2))`` (rho: the squared
             distance of its actions from the current controller's, in action units), and the
             next batch needs only ``batch_size`` samples (at least ``min_samples``). None takes
@@ -118,6 +119,9 @@ class Learner(_core.Learner):
 
     Protocol (``ilqg_rs.learn`` runs it for you):
 
+    0. with sample reuse, a rollout known without a batch, such as the start pose's when
+       commanding it keeps the arm there, may be given to ``learner.observe(states, actions,
+       costs, tool_points)``: it joins the next fit, and the batch needs one sample less;
     1. roll out ``learner.controller`` ``N = learner.batch_size`` times with noise
        ``learner.sample_noise()`` ``(N, T, m)`` and call ``learner.tell(states (N, T+1, n),
        actions (N, T, m), costs (N, T+1))`` (the task model also takes ``tool_points

@@ -12,6 +12,7 @@ Every rollout counts: the batches and every noise-free evaluation of a candidate
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import os
@@ -35,7 +36,7 @@ from ilqg_rs.history import History
 from ilqg_rs.runlog import Recorder, check_log
 from ilqg_rs.trajectories import Trajectories
 
-__all__ = ["bounds_from_environment", "cost_settings", "learn", "run_settings"]
+__all__ = ["before_first_batch", "bounds_from_environment", "cost_settings", "learn", "run_settings"]
 
 Row = dict[str, Any]
 
@@ -361,6 +362,35 @@ def _progress_bar(enabled: bool, iterations: int) -> Iterator[Callable[[Row], No
 # ---------------------------------------------------------------- one iteration
 
 
+def _observe_start(
+    learner: _core.Learner, at_start: Trajectories | None, costs: Callable[[np.ndarray], np.ndarray]
+) -> None:
+    """Tells a fresh learner with sample reuse the start pose's rollout, known without moving:
+    one sample of its first fit, one rollout less in its first batch."""
+    if at_start is not None and learner.reuse > 0 and _is_fresh(learner):
+        states, actions, points = at_start.states, at_start.actions, at_start.tool_points
+        learner.observe(states, actions, costs(at_start.distances), tool_points=points)
+
+
+def before_first_batch(env: Environment, learner: _core.Learner, start: np.ndarray) -> _core.Learner:
+    """A copy of ``learner`` as ``learn(env, learner)`` has it when it samples its first batch
+    from the measured ``start`` (with sample reuse, the start pose's rollout observed), for a
+    driver that predicts that batch (``python -m ilqg_rs arm --dry-run``). Moves nothing."""
+    prepared = copy.deepcopy(learner)
+    v, alpha = cost_settings(prepared, None, None)
+    start = np.asarray(start, dtype=np.float64)
+    at_start = _staying_at_start(env, prepared, start, float(env.distance(start)))
+    _observe_start(prepared, at_start, lambda d: _core.distance_cost(d, v, alpha))
+    return prepared
+
+
+def _is_fresh(learner: _core.Learner) -> bool:
+    """Whether the learner has taken no step and keeps no samples, and its controller
+    commands the start pose."""
+    unused = learner.iteration == 0 and len(learner.reuse_weights) == 0
+    return unused and _stays_at_start(learner.controller, learner.x0)
+
+
 def _stays_at_start(controller: _core.LinearGaussian, x0: np.ndarray) -> bool:
     """Whether the controller's mean commands exactly the start pose at every step from it
     (and its envelope, if any, lets that command through unchanged)."""
@@ -463,6 +493,7 @@ class _Run:
         if told is not None:
             return told  # resumed after tell: the learner holds its state
         learner = self.learner
+        _observe_start(learner, self.at_start, self.costs)
         batch = self.rollouts(learner.controller, learner.sample_noise(), iteration, "batch")
         update = learner.tell(
             batch.states,

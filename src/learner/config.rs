@@ -138,13 +138,16 @@ pub struct Recommended {
 }
 
 /// The scalar fits need N >= 36 (their 36 parameters for n = 7) and do best at T = 3; the task
-/// model needs only N >= n + 1, so N = 9 (one spare) at T = 1, with two candidates and fast
-/// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
-/// Sample reuse is on for the task model (fewer rollouts, most under measurement noise) and
-/// off for the scalar fits (their quadratic cost fit, from samples of other iterations, missed
-/// the tolerance more often). On noisy measurements the scalar fits take N = 60: with 40
-/// samples their 36 parameters leave 4 degrees of freedom, and near the target the fit follows
-/// the noise of the measured costs (the run stalls a few tenths of a millimetre away).
+/// model needs only N >= n + 1, so N = 8 at T = 1, with two candidates and fast regrowth of
+/// epsilon (each evaluation is a rollout, a quarter of its budget per iteration). Sample reuse
+/// is on for the task model and off for the scalar fits (their quadratic cost fit, from samples
+/// of other iterations, missed the tolerance more often). With reuse the noise-free rollout of
+/// the current controller is a sample of the next fit, so a task-model batch is 7 new rollouts
+/// and the fit has no spare degree of freedom: exact measurements need none (9 took 2 rollouts
+/// more in the median over 200 seeds of S and R), noisy ones take N = 9 (8 and 10 had worse
+/// worst cases). On noisy measurements the scalar fits take N = 60: with 40 samples their 36
+/// parameters leave 4 degrees of freedom, and near the target the fit follows the noise of the
+/// measured costs (the run stalls a few tenths of a millimetre away).
 pub fn recommended(cost_model: CostModel) -> Recommended {
     match cost_model {
         CostModel::State | CostModel::StateAction => Recommended {
@@ -158,7 +161,7 @@ pub fn recommended(cost_model: CostModel) -> Recommended {
         },
         CostModel::Task => Recommended {
             horizon: 1,
-            n_samples: 9,
+            n_samples: 8,
             noisy_n_samples: 9,
             search_factors: vec![1.0, 0.25],
             search_grow: 8.0,

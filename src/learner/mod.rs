@@ -61,6 +61,9 @@ pub use task::Reference;
 /// changes. Version 2 added the safety envelope; version 1 states (no envelope) are still read.
 pub const STATE_VERSION: u32 = 2;
 
+/// Reused samples' total weight within this of a whole number counts as that number.
+const WEIGHT_SLACK: f64 = 1e-6;
+
 /// With noisy measurements (the current controller measured afresh each iteration), the factor
 /// by which an accepted step shrinks epsilon at most, and by which a rejection shrinks it
 /// (instead of 1/256). Measured on the iiwa under arm-like noise: the scalar-cost model reaches
@@ -190,7 +193,8 @@ pub struct Learner {
     /// (absent from states written before it was counted: 0).
     #[serde(default)]
     rollouts: usize,
-    /// Sample reuse: the latest batches, oldest first (at most [`reuse::MEMORY`]).
+    /// Sample reuse: the latest batches and evaluated rollouts, oldest first (at most
+    /// [`reuse::MEMORY`] batches' worth of samples).
     #[serde(default)]
     past: Vec<PastBatch>,
 }
@@ -302,13 +306,108 @@ impl Learner {
             StepRule::LineSearch => self.tell_line_search(batch, tool_points, &past_weights),
         }?;
         if self.config.reuse > 0.0 {
-            if self.past.len() == reuse::MEMORY {
-                self.past.remove(0);
-            }
             let points = tool_points.filter(|_| self.config.cost_model == CostModel::Task);
-            self.past.push(PastBatch::of(batch, points));
+            self.remember(PastBatch::of(batch, points, true));
         }
         Ok(update)
+    }
+
+    /// Rollouts measured outside the learner's batches and evaluations (`states (N, T+1, n)`,
+    /// `actions (N, T, m)` as commanded, `costs (N, T+1)`, the "task" model's tool points
+    /// `(N, T+1, P, 3)`) join the reused samples of the next fits, weighted like them.
+    ///
+    /// # Errors
+    /// `Invalid` when sample reuse is off (`reuse = 0`: they would never be used) or the task
+    /// model's tool points are missing, `Shape` for sizes that are not the configuration's.
+    pub fn observe(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<()> {
+        if self.config.reuse <= 0.0 {
+            return Err(invalid(
+                "reuse",
+                "observe: sample reuse is off (reuse = 0), observed rollouts would not be used",
+            ));
+        }
+        let expected = (self.config.horizon, self.state_dim(), self.action_dim());
+        let got = (batch.horizon, batch.state_dim, batch.action_dim);
+        if expected != got {
+            return Err(shape_error(
+                "states/actions",
+                format!("(N, T, n, m) with (T, n, m) = {expected:?}"),
+                format!("{got:?}"),
+            ));
+        }
+        let points = match (self.config.task_model(), tool_points) {
+            (Some(task), Some(points)) => {
+                let width = task.targets.len();
+                if points.len() != batch.n_samples * (batch.horizon + 1) * width {
+                    return Err(shape_error(
+                        "tool_points",
+                        format!("(N, T+1, P, 3) = ({}, {}, {}, 3)", batch.n_samples, batch.horizon + 1, width / 3),
+                        format!("{} values", points.len()),
+                    ));
+                }
+                check_finite("tool_points", points)?;
+                Some(points)
+            }
+            (Some(_), None) => {
+                return Err(invalid("tool_points", "cost_model='task' needs the rollouts' tool points (N, T+1, P, 3)"));
+            }
+            (None, _) => None,
+        };
+        if batch.n_samples > 0 {
+            self.remember(PastBatch::of(batch, points, false));
+        }
+        Ok(())
+    }
+
+    /// Samples the reuse memory keeps: [`reuse::MEMORY`] batches of `n_samples`.
+    fn memory_capacity(&self) -> usize {
+        reuse::MEMORY * self.config.n_samples
+    }
+
+    fn remember(&mut self, entry: PastBatch) {
+        let capacity = self.memory_capacity();
+        reuse::remember(&mut self.past, entry, capacity);
+    }
+
+    /// The evaluated rollouts `0..count` (of `evaluate`'s `rollouts`) as samples for the reuse
+    /// memory, their actions the mean commands of the controllers that ran them; none when
+    /// reuse is off or the model keeps no states (the scalar-cost models' evaluations).
+    fn evaluated_samples(
+        &self,
+        pending: &Pending,
+        costs: &[f64],
+        count: usize,
+        rollouts: Option<(&[f64], &[f64])>,
+    ) -> Vec<PastBatch> {
+        let (Some(task), Some((states, points)), true) = (self.config.task_model(), rollouts, self.config.reuse > 0.0)
+        else {
+            return Vec::new();
+        };
+        let (n, m, horizon) = (self.state_dim(), self.action_dim(), self.config.horizon);
+        let (sn, pn) = ((horizon + 1) * n, (horizon + 1) * task.targets.len());
+        let baseline = pending.with_baseline.then_some(&self.controller);
+        let controllers = baseline.into_iter().chain(pending.candidates.iter().map(|c| &c.controller));
+        let mut samples = Vec::with_capacity(count);
+        for (r, controller) in controllers.take(count).enumerate() {
+            let rollout_states = &states[r * sn..(r + 1) * sn];
+            let commands = self.enveloped(controller);
+            let mut actions = vec![0.0; horizon * m];
+            let commanded = (0..horizon).try_for_each(|t| {
+                commands.act(t, &rollout_states[t * n..(t + 1) * n], None, &mut actions[t * m..(t + 1) * m]).map(|_| ())
+            });
+            // A command the envelope refuses was never run: no sample.
+            if commanded.is_ok() {
+                samples.push(PastBatch {
+                    n_samples: 1,
+                    states: rollout_states.to_vec(),
+                    actions,
+                    costs: costs[r * (horizon + 1)..(r + 1) * (horizon + 1)].to_vec(),
+                    points: points[r * pn..(r + 1) * pn].to_vec(),
+                    explored: false,
+                });
+            }
+        }
+        samples
     }
 
     /// Whether past samples join the next fit.
@@ -336,7 +435,9 @@ impl Learner {
         if !self.reusing() {
             return n;
         }
-        let prior: f64 = past_weights.iter().sum();
+        // A weight a hair below a whole number is that number: the start pose's rollout, measured
+        // 1e-6 degrees off the commanded pose, weighs 1 - 1e-13.
+        let prior = reuse::batch_credit(&self.past, past_weights) + WEIGHT_SLACK;
         // Float-to-int casts saturate; the weight is finite and >= 0.
         n.saturating_sub(prior.floor() as usize).max(self.config.min_samples).min(n)
     }
@@ -515,6 +616,7 @@ impl Learner {
             return Err(e);
         }
         let width = self.config.horizon + 1;
+        let samples = self.evaluated_samples(&pending, costs, count, rollouts);
         let totals: Vec<f64> = costs.chunks(width).map(|row| self.config.score.of(row)).collect();
         let (baseline, evaluated) = if pending.with_baseline {
             (totals[0], &totals[1..])
@@ -633,6 +735,9 @@ impl Learner {
             }
         }
         self.baseline_cost = Some(kept_cost);
+        for sample in samples {
+            self.remember(sample);
+        }
         // A secant step belongs to the iteration of the batch before it.
         if !pending.is_secant_step() {
             self.iteration += 1;
@@ -904,8 +1009,9 @@ impl Learner {
             |name: &str, c: &LinearGaussian| check_shape(name, (c.horizon(), c.action_dim(), c.state_dim()));
         let check_model = |name: &str, m: &LocalModel| check_shape(name, (m.horizon(), m.action_dim(), m.state_dim()));
         check_controller("controller", &self.controller)?;
-        if self.past.len() > reuse::MEMORY {
-            return Err(invalid("past", format!("expected at most {} past batches", reuse::MEMORY)));
+        if !reuse::fits(&self.past, self.memory_capacity()) {
+            let capacity = self.memory_capacity();
+            return Err(invalid("past", format!("expected at most {capacity} past samples (or a single batch)")));
         }
         let point_width = config.task_model().map_or(0, |t| t.targets.len());
         for batch in &self.past {

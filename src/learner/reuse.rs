@@ -14,6 +14,11 @@
 //! mixes in samples whose Jacobian differs, and the learner stalls on a stale model. With the
 //! weight of the past, a batch may have fewer samples than the regression has parameters
 //! ([`super::Learner::batch_size`]).
+//!
+//! The noise-free rollouts of the line search and the secant steps are samples too, and join
+//! the memory as they are evaluated ([`super::Learner::evaluate`]), as do rollouts a driver
+//! hands over itself ([`super::Learner::observe`]): the rollout of the current controller
+//! weighs a whole sample in the next fit, and one more sample fixes the affine model's offset.
 
 use serde::{Deserialize, Serialize};
 
@@ -22,8 +27,9 @@ use crate::controller::LinearGaussian;
 use crate::error::{invalid, Result};
 use crate::validate::check_finite;
 
-/// How many past batches are kept: older ones are forgotten (their weight has mostly fallen
-/// off by then, as the controller has moved on).
+/// The memory holds the samples of this many batches (of `n_samples`): older entries are
+/// forgotten first (their weight has mostly fallen off by then, as the controller has moved
+/// on).
 pub const MEMORY: usize = 8;
 
 /// Past weights below this fraction of the strength are left out of the regressions.
@@ -39,16 +45,27 @@ pub struct PastBatch {
     pub actions: Vec<f64>,
     pub costs: Vec<f64>,
     pub points: Vec<f64>,
+    /// Drawn by the learner's exploration around a controller (a batch), rather than measured
+    /// along its path (evaluated or observed rollouts): see [`batch_credit`].
+    #[serde(default = "explored_by_default")]
+    pub explored: bool,
+}
+
+/// States written before rollouts joined the memory hold batches only.
+fn explored_by_default() -> bool {
+    true
 }
 
 impl PastBatch {
-    pub fn of(batch: &Batch, points: Option<&[f64]>) -> Self {
+    /// The learner's own batch (`explored`), or measured rollouts.
+    pub fn of(batch: &Batch, points: Option<&[f64]>, explored: bool) -> Self {
         Self {
             n_samples: batch.n_samples,
             states: batch.states.to_vec(),
             actions: batch.actions.to_vec(),
             costs: batch.costs.to_vec(),
             points: points.map(<[f64]>::to_vec).unwrap_or_default(),
+            explored,
         }
     }
 
@@ -68,6 +85,25 @@ impl PastBatch {
         }
         Ok(())
     }
+}
+
+/// Appends `entry` to `past` unless an equal entry is kept already (a rollout told twice, e.g.
+/// observed and then evaluated as the line search's baseline, is one measurement), then
+/// forgets the oldest entries while more than `capacity` samples are kept (never the newest).
+pub fn remember(past: &mut Vec<PastBatch>, entry: PastBatch, capacity: usize) {
+    if past.contains(&entry) {
+        return;
+    }
+    past.push(entry);
+    let mut kept: usize = past.iter().map(|p| p.n_samples).sum();
+    while kept > capacity && past.len() > 1 {
+        kept -= past.remove(0).n_samples;
+    }
+}
+
+/// Whether `past` fits the memory: at most `capacity` samples, or a single entry.
+pub fn fits(past: &[PastBatch], capacity: usize) -> bool {
+    past.len() <= 1 || past.iter().map(|p| p.n_samples).sum::<usize>() <= capacity
 }
 
 /// The kernel weight of every sample of `past` (in order) under `controller`.
@@ -93,6 +129,25 @@ pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, w
     out
 }
 
+/// How many samples the past's `weights` (one per kept sample, in order) spare the next batch:
+/// the explored samples' whole weight, and at most one sample for all the measured rollouts
+/// together. The rollouts lie along the path of the steps, not spread around the controller:
+/// however many there are, near the controller they fix the model's offset and a few
+/// directions, not all of them (a run held at a joint limit piles them up at one pose).
+pub fn batch_credit(past: &[PastBatch], weights: &[f64]) -> f64 {
+    let (mut explored, mut measured) = (0.0, 0.0);
+    let mut w = weights.iter();
+    for p in past {
+        let total: f64 = w.by_ref().take(p.n_samples).sum();
+        if p.explored {
+            explored += total;
+        } else {
+            measured += total;
+        }
+    }
+    explored + measured.min(1.0)
+}
+
 /// The new batch followed by the past samples that weigh more than [`NEGLIGIBLE`], as owned
 /// arrays with their weights (1 for the new samples).
 pub struct Merged {
@@ -104,7 +159,7 @@ impl Merged {
     pub fn new(batch: &Batch, points: Option<&[f64]>, past: &[PastBatch], past_weights: &[f64], strength: f64) -> Self {
         let (horizon, n, m) = (batch.horizon, batch.state_dim, batch.action_dim);
         let point_width = points.map_or(0, |p| p.len() / (batch.n_samples * (horizon + 1)));
-        let mut samples = PastBatch::of(batch, points);
+        let mut samples = PastBatch::of(batch, points, true);
         let mut weights = vec![1.0; batch.n_samples];
         let mut w = past_weights.iter();
         for p in past {
@@ -141,5 +196,57 @@ impl Merged {
             ..*like
         }
         .with_weights(&self.weights)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `samples` rollouts of T = 1, n = m = 1, all at `value`.
+    fn entry(samples: usize, value: f64, explored: bool) -> PastBatch {
+        PastBatch {
+            n_samples: samples,
+            states: vec![value; samples * 2],
+            actions: vec![value; samples],
+            costs: vec![value; samples * 2],
+            points: Vec::new(),
+            explored,
+        }
+    }
+
+    #[test]
+    fn the_memory_forgets_the_oldest_entries_past_its_capacity_and_keeps_one_copy() {
+        let mut past = Vec::new();
+        remember(&mut past, entry(4, 0.0, true), 6);
+        remember(&mut past, entry(1, 1.0, false), 6);
+        remember(&mut past, entry(1, 1.0, false), 6); // the same rollout again
+        assert_eq!(past.len(), 2);
+        remember(&mut past, entry(1, 2.0, false), 6);
+        assert_eq!(past.iter().map(|p| p.n_samples).sum::<usize>(), 6);
+        // Over the capacity: the batch, oldest, goes first.
+        remember(&mut past, entry(1, 3.0, false), 6);
+        assert_eq!(past, vec![entry(1, 1.0, false), entry(1, 2.0, false), entry(1, 3.0, false)]);
+        assert!(fits(&past, 6) && !fits(&past, 2));
+        // An entry larger than the whole memory is kept alone.
+        remember(&mut past, entry(9, 4.0, true), 6);
+        assert_eq!(past, vec![entry(9, 4.0, true)]);
+        assert!(fits(&past, 6));
+    }
+
+    #[test]
+    fn measured_rollouts_spare_the_batch_one_sample_at_most() {
+        let past = vec![entry(3, 0.0, true), entry(1, 1.0, false), entry(1, 2.0, false), entry(1, 3.0, false)];
+        // Explored samples count whole; the three rollouts' 2.4 counts as 1.
+        let credit = batch_credit(&past, &[0.5, 1.0, 0.25, 0.9, 0.8, 0.7]);
+        assert!((credit - 2.75).abs() < 1e-15, "{credit}");
+        assert!((batch_credit(&past, &[0.0, 0.0, 0.0, 0.3, 0.1, 0.2]) - 0.6).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_state_written_before_rollouts_joined_the_memory_holds_batches() {
+        let json = r#"{"n_samples": 1, "states": [0.0, 0.0], "actions": [0.0], "costs": [0.0, 0.0], "points": []}"#;
+        let read: PastBatch = serde_json::from_str(json).unwrap();
+        assert!(read.explored);
     }
 }

@@ -443,6 +443,33 @@ impl PyLearner {
         Ok(detach(py, || learner.tell(&batch.view()?, points.as_deref()))?.into())
     }
 
+    /// Rollouts measured outside the batches and evaluations: states (N, T+1, n), actions
+    /// (N, T, m) as commanded, costs (N, T+1), and for the "task" model tool_points
+    /// (N, T+1, P, 3); they join the reused samples of the next fits.
+    #[pyo3(signature = (states, actions, costs, tool_points = None))]
+    fn observe(
+        &self,
+        py: Python<'_>,
+        states: &Bound<'_, PyAny>,
+        actions: &Bound<'_, PyAny>,
+        costs: &Bound<'_, PyAny>,
+        tool_points: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<()> {
+        let mut learner = self.lock(py);
+        let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
+        let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
+        let points = match (tool_points, task_points(&learner)) {
+            (Some(obj), Some(p)) => Some(points_arg(
+                "tool_points",
+                obj,
+                &["N", "T+1", "P", "3"],
+                &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
+            )?),
+            _ => None,
+        };
+        Ok(learner.observe(&batch.view()?, points.as_deref())?)
+    }
+
     /// Noise-free costs (C, T+1) of the first C candidates; completes a line search iteration.
     /// The "task" model also needs their states (C, T+1, n) and tool_points (C, T+1, P, 3).
     #[pyo3(signature = (costs, states = None, tool_points = None))]
