@@ -19,11 +19,12 @@ measurement when the environment declares exact measurements, else by repeated r
 ``always`` (repeated rollouts even on the exact simulation: what an environment that declares
 nothing pays), ``never`` (one measurement decides: the rule before confirmation existed).
 ``--reuse`` sets the learner's sample-reuse strength (0: off; default: the learner's);
-``--n-samples`` its batch size (default: the learner's recommendation for the measurements).
+``--n-samples`` its batch size (default: the learner's recommendation for the measurements);
+``--no-secant`` turns the task model's secant steps off.
 
 Usage: ``python benchmarks/noise.py [--seeds 20] [--levels exact arm-like] [--modes kinematic
 physics] [--cost-models task state] [--situations S R] [--confirm auto] [--reuse R] [--n-samples N]
-[--workers 2]``
+[--no-secant] [--workers 2]``
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def run(
     confirm: str,
     reuse: float | None,
     n_samples: int | None = None,
+    secant: bool | None = None,
 ) -> dict:
     """One run; the learner sees the noisy environment, the verdict uses the exact one."""
     noisy = IiwaPositioning.situation(situation, mode=mode, noise=LEVELS[level], noise_seed=1000 + seed, n_threads=1)
@@ -61,6 +63,8 @@ def run(
         options = {"targets": noisy.target_points} if cost_model == "task" else {}
         options["reuse"] = reuse
         options["n_samples"] = n_samples
+        if cost_model == "task":
+            options["secant"] = secant
         learner = ilqg_rs.Learner(noisy.x0, cost_model=cost_model, seed=seed, **options)
         history = ilqg_rs.learn(noisy, learner, tolerance=TOLERANCE, progress=False, confirm=CONFIRM[confirm])
         zeros = np.zeros((1, learner.horizon, learner.action_dim))
@@ -90,12 +94,14 @@ def main() -> None:
     parser.add_argument("--confirm", default="auto", choices=list(CONFIRM))
     parser.add_argument("--reuse", type=float, default=None, help="sample-reuse strength (0: off)")
     parser.add_argument("--n-samples", type=int, default=None, help="batch size (default: the learner's)")
+    parser.add_argument("--no-secant", action="store_true", help="no secant steps (task model)")
     parser.add_argument("--workers", type=int, default=2, help="processes running seeds in parallel")
     args = parser.parse_args()
     print(
         f"Tolerance {TOLERANCE} mm, {args.seeds} seeds, at most 16 iterations, confirm={args.confirm}, "
         f"reuse={'default' if args.reuse is None else args.reuse}, "
-        f"n_samples={'default' if args.n_samples is None else args.n_samples}; "
+        f"n_samples={'default' if args.n_samples is None else args.n_samples}"
+        f"{', no secant steps' if args.no_secant else ''}; "
         "verdicts on the true distance.\n"
     )
     print(
@@ -104,6 +110,7 @@ def main() -> None:
         "| confirmations median | wall s |"
     )
     print("|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    secant = False if args.no_secant else None
     with cf.ProcessPoolExecutor(args.workers) as pool:
         for level in args.levels:
             for cost_model in args.cost_models:
@@ -111,7 +118,7 @@ def main() -> None:
                     for situation in args.situations:
                         start = time.perf_counter()
                         jobs = [
-                            (level, situation, mode, cost_model, s, args.confirm, args.reuse, args.n_samples)
+                            (level, situation, mode, cost_model, s, args.confirm, args.reuse, args.n_samples, secant)
                             for s in range(args.seeds)
                         ]
                         results = list(pool.map(run, *zip(*jobs, strict=True)))

@@ -14,7 +14,7 @@ median final distance of all runs.
 ``--no-secant`` turns the task model's secant steps off.
 
 Usage: ``python benchmarks/orientation.py [--seeds 20] [--mode kinematic] [--reuse R]
-[--no-secant] [--max-iterations 16]``
+[--no-secant] [--n-samples N] [--max-iterations 16]``
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ def main() -> None:
     parser.add_argument("--mode", default="kinematic", choices=["kinematic", "physics"])
     parser.add_argument("--reuse", type=float, default=None, help="sample-reuse strength (0: off)")
     parser.add_argument("--no-secant", action="store_true", help="no secant steps")
+    parser.add_argument("--n-samples", type=int, default=None, help="batch size (default: the learner's)")
     parser.add_argument("--max-iterations", type=int, default=16)
     args = parser.parse_args()
     print(f"{args.mode}, tolerance {TOLERANCE} mm (mean of 3 points), at most {args.max_iterations} iterations\n")
@@ -67,6 +68,7 @@ def main() -> None:
                 seed=seed,
                 reuse=args.reuse,
                 secant=False if args.no_secant else None,
+                n_samples=args.n_samples,
             )
             histories.append(
                 ilqg_rs.learn(env, learner, tolerance=TOLERANCE, max_iterations=args.max_iterations, progress=False)

@@ -370,7 +370,7 @@ def _kinematic_r():
 
 @pytest.fixture(scope="module")
 def truncation_case():
-    """A finished run's history and log bytes (kinematic R, task model: about 75 kB in 50
+    """A finished run's history and log bytes (kinematic R, task model: about 90 kB in 31
     records), and a scratch directory on a RAM disk when there is one (the log syncs every
     record)."""
     scratch = tempfile.TemporaryDirectory(dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
@@ -433,6 +433,7 @@ def test_truncation_at_any_byte_resumes_identically_or_is_refused(truncation_cas
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # some 9,000 resumed runs
 def test_truncation_sweep_counts(truncation_case):
     """Every 10th byte offset of the log, counted by where the cut falls and what it gave
     (printed with ``-s``; the README's reliability figures)."""

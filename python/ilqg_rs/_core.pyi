@@ -407,9 +407,9 @@ class Learner:
         x0: the start state (n,).
         horizon: T >= 1; None for the cost model's recommended value (3 for
             "state"/"state_action", 1 for "task").
-        n_samples: N >= 2 rollouts per batch; None for the recommended value (40, or 9 for
-            "task"; 60 for "state"/"state_action" on noisy measurements, see
-            ``noisy_measurements``).
+        n_samples: N >= 2 rollouts per batch; None for the recommended value (40, or 8 for
+            "task"; on noisy measurements 60 for "state"/"state_action" and 9 for "task",
+            see ``noisy_measurements``).
         cov_ini: the initial exploration covariance ``cov_ini * I`` (> 0).
         epsilon: the initial KL bound epsilon_ini (> 0).
         step_rule: how epsilon adapts: "paper" (reject a worse batch, halve epsilon),
@@ -451,13 +451,14 @@ class Learner:
             it; pass the actions actually executed to ``tell``. When ``bounds`` is None, the
             envelope's ``low``/``high`` are the bounds. Saved with the learner. None: no
             envelope.
-        reuse: sample reuse: the samples of the last 8 batches join every regression with
-            the weight ``reuse * exp(-rho / (2 reuse_width**2))``, rho the squared distance
-            of a sample's actions from those the current controller takes at its states
-            (mean over steps); the next batch then needs only ``batch_size`` new samples
-            (``n_samples`` less the whole part of the past's total weight, at least
-            ``min_samples``). >= 0, 0 = off; None for the recommended value (1 for "task",
-            0 for "state"/"state_action").
+        reuse: sample reuse: the last 8 batches' worth of samples (the batches, the
+            evaluated rollouts and the observed ones) join every regression with the weight
+            ``reuse * exp(-rho / (2 reuse_width**2))``, rho the squared distance of a
+            sample's actions from those the current controller takes at its states (mean
+            over steps); the next batch then needs only ``batch_size`` new samples
+            (``n_samples`` less the whole part of the past's total weight, the rollouts
+            counting for one sample at most, and at least ``min_samples``). >= 0, 0 = off;
+            None for the recommended value (1 for "task", 0 for "state"/"state_action").
         reuse_width: sample reuse: the kernel's width in action units (degrees on the
             iiwa), the distance over which the model stays linear (> 0); None for 3.
         min_samples: sample reuse: the fewest new samples per batch (>= 2; at most

@@ -10,6 +10,10 @@
 //! 2. with the `LineSearch` rule, `tell` leaves candidates in [`Learner::candidates`]: run each
 //!    one noise-free (its mean actions) and pass the measured costs to [`Learner::evaluate`].
 //!
+//! With sample reuse ([`reuse`]) the batches and the evaluated rollouts join the next fits, and
+//! so do rollouts a driver measured itself ([`Learner::observe`], e.g. the start pose's before
+//! the first batch).
+//!
 //! Step rules for epsilon (the KL bound):
 //! * `Paper`: a batch whose mean cost is worse than the last accepted batch rejects the
 //!   controller that produced it; epsilon becomes `1/2 min(epsilon, KL of the rejected step)`
