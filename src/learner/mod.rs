@@ -283,15 +283,7 @@ impl Learner {
                 message: "tell: the line search candidates await evaluate(costs) first".into(),
             });
         }
-        let expected = (self.config.horizon, self.state_dim(), self.action_dim());
-        let got = (batch.horizon, batch.state_dim, batch.action_dim);
-        if expected != got {
-            return Err(shape_error(
-                "states/actions",
-                format!("(N, T, n, m) with (T, n, m) = {expected:?}"),
-                format!("{got:?}"),
-            ));
-        }
+        self.check_sizes(batch)?;
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
             return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
         }
@@ -330,15 +322,7 @@ impl Learner {
                 "observe: sample reuse is off (reuse = 0), observed rollouts would not be used",
             ));
         }
-        let expected = (self.config.horizon, self.state_dim(), self.action_dim());
-        let got = (batch.horizon, batch.state_dim, batch.action_dim);
-        if expected != got {
-            return Err(shape_error(
-                "states/actions",
-                format!("(N, T, n, m) with (T, n, m) = {expected:?}"),
-                format!("{got:?}"),
-            ));
-        }
+        self.check_sizes(batch)?;
         let points = match (self.config.task_model(), tool_points) {
             (Some(task), Some(points)) => {
                 let width = task.targets.len();
@@ -359,6 +343,20 @@ impl Learner {
         };
         if batch.n_samples > 0 {
             self.remember(PastBatch::of(batch, points, false));
+        }
+        Ok(())
+    }
+
+    /// `Shape` unless the rollouts have the configuration's `(T, n, m)`.
+    fn check_sizes(&self, batch: &Batch) -> Result<()> {
+        let expected = (self.config.horizon, self.state_dim(), self.action_dim());
+        let got = (batch.horizon, batch.state_dim, batch.action_dim);
+        if expected != got {
+            return Err(shape_error(
+                "states/actions",
+                format!("(N, T, n, m) with (T, n, m) = {expected:?}"),
+                format!("{got:?}"),
+            ));
         }
         Ok(())
     }

@@ -428,17 +428,7 @@ impl PyLearner {
         tool_points: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyUpdate> {
         let mut learner = self.lock(py);
-        let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
-        let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
-        let points = match (tool_points, task_points(&learner)) {
-            (Some(obj), Some(p)) => Some(points_arg(
-                "tool_points",
-                obj,
-                &["N", "T+1", "P", "3"],
-                &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
-            )?),
-            _ => None,
-        };
+        let (batch, points) = rollouts_arg(&learner, states, actions, costs, tool_points)?;
         let learner: &mut Learner = &mut learner;
         Ok(detach(py, || learner.tell(&batch.view()?, points.as_deref()))?.into())
     }
@@ -456,17 +446,7 @@ impl PyLearner {
         tool_points: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<()> {
         let mut learner = self.lock(py);
-        let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
-        let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
-        let points = match (tool_points, task_points(&learner)) {
-            (Some(obj), Some(p)) => Some(points_arg(
-                "tool_points",
-                obj,
-                &["N", "T+1", "P", "3"],
-                &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
-            )?),
-            _ => None,
-        };
+        let (batch, points) = rollouts_arg(&learner, states, actions, costs, tool_points)?;
         Ok(learner.observe(&batch.view()?, points.as_deref())?)
     }
 
@@ -621,4 +601,27 @@ impl PyLearner {
 /// Number of tool points of the "task" model's targets (None for the other models).
 fn task_points(learner: &Learner) -> Option<usize> {
     learner.config().task_model().map(|t| t.n_points())
+}
+
+/// Rollouts as `tell` and `observe` take them: the arrays in the learner's sizes, and the
+/// task model's tool points `(N, T+1, P, 3)` (None for the other models, which ignore them).
+fn rollouts_arg(
+    learner: &Learner,
+    states: &Bound<'_, PyAny>,
+    actions: &Bound<'_, PyAny>,
+    costs: &Bound<'_, PyAny>,
+    tool_points: Option<&Bound<'_, PyAny>>,
+) -> PyResult<(OwnedBatch, Option<Vec<f64>>)> {
+    let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
+    let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
+    let points = match (tool_points, task_points(learner)) {
+        (Some(obj), Some(p)) => Some(points_arg(
+            "tool_points",
+            obj,
+            &["N", "T+1", "P", "3"],
+            &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
+        )?),
+        _ => None,
+    };
+    Ok((batch, points))
 }
