@@ -65,8 +65,10 @@ pub use task::Reference;
 /// changes. Version 2 added the safety envelope; version 1 states (no envelope) are still read.
 pub const STATE_VERSION: u32 = 2;
 
-/// Reused samples' total weight within this of a whole number counts as that number.
-const WEIGHT_SLACK: f64 = 1e-6;
+/// Reused samples' total weight within this of a whole number counts as that number (under
+/// arm-like noise, 60 seeds of S and R: 1e-2 saved the first batch its known sample, 1e-6 did
+/// not, and the runs needed 38 (68) and 33 (58) rollouts against 38 (71) and 34 (68)).
+const WEIGHT_SLACK: f64 = 1e-2;
 
 /// With noisy measurements (the current controller measured afresh each iteration), the factor
 /// by which an accepted step shrinks epsilon at most, and by which a rejection shrinks it
@@ -438,7 +440,8 @@ impl Learner {
             return n;
         }
         // A weight a hair below a whole number is that number: the start pose's rollout, measured
-        // 1e-6 degrees off the commanded pose, weighs 1 - 1e-13.
+        // off the commanded pose by the start's scatter (0.005 degrees per joint under arm-like
+        // noise), weighs 1 - 1e-5.
         let prior = reuse::batch_credit(&self.past, past_weights) + WEIGHT_SLACK;
         // Float-to-int casts saturate; the weight is finite and >= 0.
         n.saturating_sub(prior.floor() as usize).max(self.config.min_samples).min(n)
