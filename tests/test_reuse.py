@@ -243,10 +243,12 @@ def test_observed_rollouts_join_the_first_fit_once():
     assert learner.batch_size == 7 and learner.sample_noise().shape == (7, 1, 7)
     learner.observe(*told, tool_points=start.tool_points)  # the same measurement again
     assert learner.reuse_weights.shape == (1,)
-    # a second measured rollout near x0 weighs in, but measured rollouts spare one sample
-    near = env.rollouts(learner.controller, np.full((1, 1, 7), 0.5))
-    learner.observe(near.states, near.actions, ilqg_rs.distance_cost(near.distances), tool_points=near.tool_points)
-    assert learner.reuse_weights.shape == (2,) and learner.reuse_weights.sum() > 1.5
+    # more measured rollouts near x0 weigh in, but together they spare one sample
+    for offset in (0.5, -0.5):
+        near = env.rollouts(learner.controller, np.full((1, 1, 7), offset))
+        costs = ilqg_rs.distance_cost(near.distances)
+        learner.observe(near.states, near.actions, costs, tool_points=near.tool_points)
+    assert learner.reuse_weights.shape == (3,) and learner.reuse_weights.sum() > 2.5
     assert learner.batch_size == 7
     # they are saved with the learner
     assert pickle.loads(pickle.dumps(learner)) == learner
@@ -278,6 +280,19 @@ def test_bad_observations_are_value_errors(change, message):
     assert learner.reuse_weights.shape == (0,)
 
 
+def test_before_first_batch_is_the_learner_learn_samples_from_and_checks_the_start():
+    env = IiwaPositioning.situation("R", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    prepared = ilqg_rs.loop.before_first_batch(env, learner, env.x0)
+    assert learner.batch_size == 8 and learner.reuse_weights.shape == (0,)  # left as it was
+    assert prepared.batch_size == 7
+    history = ilqg_rs.learn(env, learner, progress=False, max_iterations=1)
+    assert history.rows[0]["batch_size"] == prepared.batch_size
+    for start in (env.x0[:3], np.full(7, np.nan)):
+        with pytest.raises(ValueError, match="start"):
+            ilqg_rs.loop.before_first_batch(env, learner, start)
+
+
 def test_observing_without_reuse_is_a_value_error():
     env = IiwaPositioning.situation("S", n_threads=1)
     learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0, reuse=0.0)
@@ -292,7 +307,9 @@ def test_reuse_under_arm_like_noise_is_confirmed_and_true():
     history = ilqg_rs.learn(env, learner, progress=False)
     assert history.converged and history.rows[-1]["confirmed"]
     assert true_final_distance("R", learner.controller) < 0.1
-    assert all(learner.min_samples <= row["batch_size"] <= 9 for row in history.rows)
+    # the start's rollout, measured off x0 by the start's scatter, still spares a sample of 9
+    assert learner.n_samples == 9 and history.rows[0]["batch_size"] == 8
+    assert all(learner.min_samples <= row["batch_size"] <= 8 for row in history.rows)
 
 
 def test_reused_samples_from_other_starts_lend_the_start_no_influence():

@@ -375,10 +375,16 @@ def _observe_start(
 def before_first_batch(env: Environment, learner: _core.Learner, start: np.ndarray) -> _core.Learner:
     """A copy of ``learner`` as ``learn(env, learner)`` has it when it samples its first batch
     from the measured ``start`` (with sample reuse, the start pose's rollout observed), for a
-    driver that predicts that batch (``python -m ilqg_rs arm --dry-run``). Moves nothing."""
+    driver that predicts that batch (``python -m ilqg_rs arm --dry-run``). Moves nothing.
+
+    Raises:
+        ValueError: ``start`` is not a finite ``(n,)`` state like ``learner.x0``."""
+    start = np.asarray(start, dtype=np.float64)
+    if start.shape != learner.x0.shape or not np.all(np.isfinite(start)):
+        got = np.round(start, 6).tolist()
+        raise ValueError(f"start: expected a finite state of shape {learner.x0.shape}, got {got}")
     prepared = copy.deepcopy(learner)
     v, alpha = cost_settings(prepared, None, None)
-    start = np.asarray(start, dtype=np.float64)
     at_start = _staying_at_start(env, prepared, start, float(env.distance(start)))
     _observe_start(prepared, at_start, lambda d: _core.distance_cost(d, v, alpha))
     return prepared
