@@ -47,6 +47,7 @@ ROW_KEYS = {
     "confirmation",
     "motion_time",
     "total_motion_time",
+    "restart",
 }
 
 

@@ -576,6 +576,10 @@ class Learner:
     def end_secant_steps(self) -> bool:
         """Drops a pending secant step (a driver that stops, e.g. at the goal); whether one was
         dropped. The candidates of a batch stay."""
+    def restart(self, seed: int) -> None:
+        """Begins anew with ``seed``: the initial controller, epsilon at ``epsilon_ini``, no step
+        taken and no sample kept, as a new learner of the same settings (pending candidates are
+        dropped); ``rollouts`` keeps counting. For a run stalled in a local minimum."""
     @property
     def noisy_measurements(self) -> bool:
         """Whether the measurements are noisy (``learn`` sets it for an environment that does

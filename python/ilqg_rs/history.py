@@ -36,7 +36,8 @@ class History:
             ``rollouts``), ``confirmation`` (``"exact measurements"`` or ``"repeated
             rollouts"``); None/0/False where nothing was confirmed; ``motion_time`` and
             ``total_motion_time``: seconds of robot motion in the iteration and up to it (None
-            when the environment does not report its motion time).
+            when the environment does not report its motion time); ``restart`` (the iteration
+            began from the learner restarted after a stall, ``ilqg_rs.learn``'s ``restarts``).
         converged: a distance below ``tolerance`` was confirmed.
         tolerance: mm.
         initial_distance: distance at the start state, mm.

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import itertools
 import math
 import os
 from collections.abc import Callable, Iterator
@@ -36,7 +37,7 @@ from ilqg_rs.history import History
 from ilqg_rs.runlog import Recorder, check_log
 from ilqg_rs.trajectories import Trajectories
 
-__all__ = ["before_first_batch", "bounds_from_environment", "cost_settings", "learn", "run_settings"]
+__all__ = ["before_first_batch", "bounds_from_environment", "cost_settings", "learn", "run_settings", "stalled"]
 
 Row = dict[str, Any]
 
@@ -47,6 +48,19 @@ Row = dict[str, Any]
 #: (arm-like noise, 60 seeds, median rollouts S / R: 1.0: 40 / 36, 0.7: 40 / 34.5, 0.5: 39 /
 #: 34.5, 0.3: 41 / 36.5).
 NOISY_SECANT_END = 0.5
+
+#: A run has stalled when each of its last ``STALL_ITERATIONS`` iterations kept the distance
+#: above ``STALL_SHRINK`` of the one before, all of them above ``STALL_FLOOR`` times the
+#: tolerance: held in a local minimum, typically a path that drove a joint to its limit with
+#: the target beyond it. Measured on the kinematic iiwa, task model, 500 seeds of S and 200 of
+#: R: the 17 runs of S held at joint 1's limit (60 mm from the target) stall after 4 to 6
+#: iterations, and no run that reaches the tolerance on its own stalls first; with one
+#: iteration instead of two, 22 runs of 200 stalled, 15 of them on their way. On the full pose
+#: (three tool points, 60 seeds) 0.95 spared one slow run of R a restart and restarted two of
+#: S later, for 46 more rollouts each.
+STALL_ITERATIONS = 2
+STALL_SHRINK = 0.9
+STALL_FLOOR = 10.0
 
 
 def learn(
@@ -65,6 +79,7 @@ def learn(
     confirm: bool | None = None,
     confidence: float = 0.99,
     max_confirmations: int = 8,
+    restarts: int | None = None,
 ) -> History:
     """Runs ``learner`` on ``env`` until the noise-free distance is below ``tolerance`` (mm)
     or ``max_iterations`` iterations.
@@ -99,6 +114,14 @@ def learn(
     ``start_tolerance`` of ``x0`` in every coordinate (the state's units: degrees for the
     iiwa), and the regressions use the measured starts.
 
+    A run that has stalled far from the target (see ``STALL_ITERATIONS``) begins anew, at most
+    ``restarts`` times: the learner restarts from ``x0`` with another seed
+    (``Learner.restart``), derived from its own, so the run stays reproducible, and explores
+    another first batch; that iteration's row has ``restart = True``, and the rollouts before
+    it still count. ``restarts=None`` (default) is 1 for the "task" model with the line
+    search, 0 otherwise (the scalar-cost models reject whole batches, which keep the distance
+    where it was, on their way).
+
     With ``log=path``, every completed rollout is appended to the run log at ``path`` as it
     ends, and the learner's state after each update (``ilqg_rs.runlog``). If ``path`` already
     holds a run of the same environment, settings and learner (after a crash or a dropped
@@ -122,6 +145,7 @@ def learn(
         ilqg_rs.runlog.RunLogLocked: another run is writing the log.
     """
     _check_arguments(env, learner, tolerance, max_iterations)
+    restarts = _check_restarts(learner, restarts)
     confirmation = _ConfirmationRule.of(env, confirm, confidence, max_confirmations)
     start_tolerance = _check_start_tolerance(start_tolerance)
     if not confirmation.exact:
@@ -148,7 +172,12 @@ def learn(
     with recorder, _progress_bar(progress, max_iterations) as report:
         while not converged and len(rows) < max_iterations:
             iteration = len(rows) + 1
+            restart = _restart_seed(rows, initial_distance, tolerance, restarts, settings["seed"])
+            # Resumed past this iteration's tell, the learner then takes the logged state.
+            if restart is not None:
+                learner.restart(restart)
             row = run.iteration(iteration, distance, total)
+            row["restart"] = restart is not None
             row["total_motion_time"] = _total_motion_time(rows, row)
             total, distance = row["total_rollouts"], row["distance"]
             converged = _converged(row, tolerance)
@@ -181,6 +210,42 @@ def _check_arguments(env: Environment, learner: _core.Learner, tolerance: float,
             f"env: state_dim/action_dim = ({env.state_dim}, {env.action_dim}) differ from the "
             f"learner's ({learner.state_dim}, {learner.action_dim})"
         )
+
+
+def _check_restarts(learner: _core.Learner, restarts: int | None) -> int:
+    if restarts is None:
+        return int(learner.cost_model == "task" and learner.step_rule == "line_search")
+    if not (isinstance(restarts, int) and not isinstance(restarts, bool) and restarts >= 0):
+        raise ValueError(f"restarts: expected None or an integer >= 0, got {restarts!r}")
+    return restarts
+
+
+def stalled(distances: list[float], tolerance: float) -> bool:
+    """Whether a run whose kept distances (mm, the first before its first iteration) are
+    ``distances`` has stalled: each of the last ``STALL_ITERATIONS`` iterations kept the
+    distance above ``STALL_SHRINK`` of the one before, every one of them above ``STALL_FLOOR``
+    times the ``tolerance``."""
+    last = distances[-(STALL_ITERATIONS + 1) :]
+    if len(last) < STALL_ITERATIONS + 1:
+        return False
+    floor = STALL_FLOOR * tolerance
+    return all(after > STALL_SHRINK * before and after > floor for before, after in itertools.pairwise(last))
+
+
+def _restart_seed(rows: list[Row], initial_distance: float, tolerance: float, restarts: int, seed: int) -> int | None:
+    """The seed the next iteration restarts the learner with, or None: the run has stalled
+    since its last restart and has restarts left. The ``k``-th restart's seed is derived from
+    the run's ``seed`` and ``k`` (reproducible, and unlike ``seed + k`` not another run's)."""
+    begun = [i for i, row in enumerate(rows) if row.get("restart")]
+    if len(begun) >= restarts:
+        return None
+    since = rows[begun[-1] :] if begun else rows
+    # A restarted learner's first step is measured against the start, like the first one.
+    distances = [initial_distance] + [row["distance"] for row in since]
+    if not stalled(distances, tolerance):
+        return None
+    derived = np.random.SeedSequence([seed, len(begun) + 1]).generate_state(1, dtype=np.uint64)[0]
+    return int(derived)
 
 
 def bounds_from_environment(learner: _core.Learner, env: object) -> bool:

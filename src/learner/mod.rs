@@ -950,6 +950,23 @@ impl Learner {
         secant
     }
 
+    /// Begins anew with `seed`: the initial controller at `u0`, epsilon at `epsilon_ini`, no
+    /// step taken and no sample kept, as a new learner of the same configuration; pending
+    /// candidates are dropped. The rollouts told so far still count ([`Learner::rollouts`]).
+    /// For a driver that abandons a run stalled in a local minimum (a path that drove a joint
+    /// to its limit): another seed explores another first batch and takes another path.
+    ///
+    /// # Errors
+    /// None in practice (the configuration was checked when the learner was made).
+    pub fn restart(&mut self, seed: u64) -> Result<()> {
+        let mut config = self.config.clone();
+        config.seed = seed;
+        let rollouts = self.rollouts;
+        *self = Self::new(config)?;
+        self.rollouts = rollouts;
+        Ok(())
+    }
+
     /// Forgets the noise-free score of the current controller, so that the next line search
     /// measures it again (its first candidate is then the current controller). On noisy
     /// measurements the kept score is the one that won a comparison, so it is lucky more often
@@ -1306,6 +1323,19 @@ mod tests {
         let mut stopped = read.clone();
         assert!(matches!(stopped.remeasure_baseline(), Err(CoreError::Protocol { .. })));
         assert!(stopped.end_secant_steps() && !stopped.awaits_evaluation() && !stopped.end_secant_steps());
+    }
+
+    #[test]
+    fn a_restarted_learner_is_a_new_one_with_its_seed_that_keeps_counting_rollouts() {
+        let (rollouts, _, mut learner) = two_link_run(true, &mut |_| {});
+        assert!(learner.iteration() > 0 && !learner.past.is_empty());
+        learner.restart(11).unwrap();
+        let mut config = learner.config().clone();
+        config.seed = 11;
+        let mut fresh = Learner::new(config).unwrap();
+        assert_eq!(learner.rollouts(), rollouts);
+        fresh.rollouts = rollouts;
+        assert_eq!(learner, fresh);
     }
 
     #[test]

@@ -513,6 +513,14 @@ impl PyLearner {
         self.lock(py).end_secant_steps()
     }
 
+    /// Begins anew with ``seed``: the initial controller, epsilon at ``epsilon_ini``, no step
+    /// taken and no sample kept, as a new learner of the same settings (pending candidates are
+    /// dropped); ``rollouts`` keeps counting. For a run stalled in a local minimum.
+    fn restart(&self, py: Python<'_>, seed: &Bound<'_, PyAny>) -> PyResult<()> {
+        let seed = seed_arg(seed)?;
+        Ok(self.lock(py).restart(seed)?)
+    }
+
     /// Secant steps between batches ("task" model with the line search).
     #[getter]
     fn secant(&self, py: Python<'_>) -> bool {
