@@ -99,6 +99,20 @@ def test_demo_situation_r_task_model(tmp_path):
     assert rows[-1][1] < 150  # the task model needs few rollouts (measured: 41)
 
 
+def test_a_restart_is_announced_before_its_iteration(tmp_path):
+    # Seed 31 of S drives joint 1 to its limit and stalls 60 mm from the target.
+    png = tmp_path / "curve.png"
+    result = run_cli("demo", "--cost-model", "task", "--seed", "31", "--output", str(png), cwd=tmp_path)
+    rows = check_converged_run(result, png)
+    lines = result.stdout.splitlines()
+    notes = [i for i, line in enumerate(lines) if line.startswith("(the run had stalled")]
+    assert len(notes) == 1
+    restarted = ROW.match(lines[notes[0] + 1])
+    assert restarted is not None and f"iteration {restarted.group(1)} began anew from x0" in lines[notes[0]]
+    # The restarted learner's first step starts over from the start pose, far from the target.
+    assert rows[int(restarted.group(1)) - 1][2] > 100
+
+
 def test_demo_tighter_tolerance(tmp_path):
     png = tmp_path / "curve.png"
     result = run_cli(

@@ -69,11 +69,15 @@ def _header() -> str:
 
 
 def _line(row: dict[str, Any]) -> str:
+    """An iteration's line; after a restart, a note before it (the arm went back to x0)."""
     cells = []
     for key, title, fmt in _COLUMNS:
         cell = fmt.format(row[key])
         cells.append(cell.rjust(len(title)))
-    return "  ".join(cells)
+    line = "  ".join(cells)
+    if row.get("restart"):
+        return f"(the run had stalled: iteration {row['iteration']} began anew from x0 with another seed)\n{line}"
+    return line
 
 
 def _learn_printing_rows(env: Any, learner: Any, args: argparse.Namespace, **options: Any) -> Any:
