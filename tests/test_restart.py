@@ -92,7 +92,7 @@ def test_a_trapped_run_restarts_once_and_reaches_the_target():
     history = ilqg_rs.learn(env, learner, progress=False)
     assert history.converged and history.final_distance < 0.1
     restarted = [row["iteration"] for row in history.rows if row["restart"]]
-    assert len(restarted) == 1
+    assert len(restarted) == 1 and history.restarts == 1 and held.restarts == 0
     first = restarted[0]
     # The rows before it are the held run's, and they had stalled.
     assert history.rows[: first - 1] == held.rows[: first - 1]

@@ -61,6 +61,11 @@ class History:
         return self.rows[-1]["total_rollouts"] if self.rows else 0
 
     @property
+    def restarts(self) -> int:
+        """How many times the run began anew after a stall (``ilqg_rs.learn``'s ``restarts``)."""
+        return sum(1 for row in self.rows if row.get("restart"))
+
+    @property
     def motion_time(self) -> float | None:
         """Seconds of robot motion in all (None when the environment does not report it)."""
         return self.rows[-1].get("total_motion_time") if self.rows else 0.0
