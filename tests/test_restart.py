@@ -38,6 +38,23 @@ def test_two_iterations_that_take_off_less_than_a_tenth_far_from_the_target_are_
     assert not stalled([60.0, 60.0], tolerance=0.1) and not stalled([], tolerance=0.1)
 
 
+@pytest.mark.parametrize(
+    "distances,tolerance,name",
+    [
+        ([100.0, float("nan"), 95.0], 0.1, "distances"),
+        ([100.0, float("inf"), 95.0], 0.1, "distances"),
+        ([100.0, -1.0, 95.0], 0.1, "distances"),
+        ([[100.0, 95.0, 94.0]], 0.1, "distances"),
+        (["far", "near"], 0.1, "distances"),
+        ([100.0, 95.0, 94.0], 0.0, "tolerance"),
+        ([100.0, 95.0, 94.0], float("nan"), "tolerance"),
+    ],
+)
+def test_bad_input_to_the_stall_rule_names_the_argument(distances, tolerance, name):
+    with pytest.raises(ValueError, match=f"^{name}: expected"):
+        stalled(distances, tolerance)
+
+
 # ------------------------------------------------------------------ Learner.restart
 
 

@@ -220,12 +220,25 @@ def _check_restarts(learner: _core.Learner, restarts: int | None) -> int:
     return restarts
 
 
-def stalled(distances: list[float], tolerance: float) -> bool:
+def stalled(distances: Any, tolerance: float) -> bool:
     """Whether a run whose kept distances (mm, the first before its first iteration) are
     ``distances`` has stalled: each of the last ``STALL_ITERATIONS`` iterations kept the
     distance above ``STALL_SHRINK`` of the one before, every one of them above ``STALL_FLOOR``
-    times the ``tolerance``."""
-    last = distances[-(STALL_ITERATIONS + 1) :]
+    times the ``tolerance``.
+
+    Raises:
+        ValueError: ``distances`` is not a 1-D sequence of finite numbers >= 0, or
+            ``tolerance`` is not a positive number."""
+    expected = f"distances: expected a 1-D sequence of finite numbers >= 0 (mm), got {distances!r}"
+    try:
+        values = np.asarray(distances, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(expected) from None
+    if values.ndim != 1 or not np.all(np.isfinite(values)) or np.any(values < 0):
+        raise ValueError(expected)
+    if not (math.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"tolerance: expected a positive number of mm, got {tolerance}")
+    last = values[-(STALL_ITERATIONS + 1) :]
     if len(last) < STALL_ITERATIONS + 1:
         return False
     floor = STALL_FLOOR * tolerance
