@@ -6,6 +6,7 @@ Units: degrees, mm. The fake's motion runs 500 times faster than real time (``ti
 the client is told so; every test uses short timeouts so a fault can never hang the suite.
 """
 
+import itertools
 import math
 import socket
 import threading
@@ -34,7 +35,7 @@ pytestmark = pytest.mark.timeout(60)
 X0 = np.array([140.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 TARGET = np.array([-600.0, 400.0, 750.0])
 SCALE = 0.002  # the fake's seconds per second of motion
-FAST = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=SCALE, resend_after=0.2)
+FAST = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=SCALE)
 
 
 def physics_env(x0=X0):
@@ -228,7 +229,7 @@ def test_abc_round_trip():
         ("connect_timeout", dict(connect_timeout=float("inf"))),
         ("move_margin", dict(move_margin=0.5)),
         ("move_slack", dict(move_slack=-1.0)),
-        ("resend_after", dict(resend_after=0.0)),
+        ("arrival_tolerance", dict(arrival_tolerance=0.0)),
         ("time_scale", dict(time_scale=0.0)),
         ("start_tolerance", dict(start_tolerance=float("nan"))),
         ("eef_frame", dict(eef_frame="tool")),
@@ -430,24 +431,33 @@ def test_the_same_move_at_the_right_override_ends_in_time(sim):
         np.testing.assert_allclose(x[3], 30.0, atol=0.05)
 
 
-def test_the_command_slot_race_loses_commands_and_the_client_sends_them_again(sim):
-    with fake(sim, race=0.15) as server, make_arm(server, resend_after=0.03) as arm:
+def test_no_two_main_thread_commands_follow_each_other(sim):
+    # The server loses a main-thread command that arrives before it cleared the previous one:
+    # a joint reading (answered by the reading thread) always goes between two of them.
+    with fake(sim) as server, make_arm(server, eef_frame="tcp") as arm:
         arm.reset()
-        for i in range(3):
-            arm.step(X0 + 0.5 * (i + 1))
-        assert arm.resends > 0 and server.lost  # the server lost main-thread commands ...
-        assert all(lost.startswith(kst.MAIN_THREAD_WORDS) for lost in server.lost)
-        assert len(server.moves) == 4  # ... and each move ran exactly once
-    assert server.errors == []
+        arm.step(X0 + 0.5)
+        arm.read_pose()
+        arm.read_pose()
+    words = [c for c in server.commands if c != "end"]
+    for first, second in itertools.pairwise(words):
+        assert not (first.startswith(kst.MAIN_THREAD_WORDS) and second.startswith(kst.MAIN_THREAD_WORDS)), words
+    assert server.lost == [] and server.errors == []
 
 
-def test_without_resending_the_race_is_a_timeout(sim):
+def test_a_command_the_server_lost_is_not_sent_again_and_the_arm_is_located(sim):
     with fake(sim, race=0.5) as server:
-        arm = make_arm(server, resend_after=None, reply_timeout=0.3)
-        with pytest.raises(ArmTimeout):
+        arm = make_arm(server, reply_timeout=0.3)
+        with pytest.raises(ArmTimeout, match="loses a command") as caught:
             for i in range(5):
                 arm.step(X0 + 0.5 * (i + 1))
         assert not arm.connected
+    # The race lost the move's word, the first main-thread command after jRelVel's reply (the
+    # client's end took its place in the slot): sent once, never again, and nothing moved.
+    assert "the reply to 'doPTPinJS'" in str(caught.value)
+    assert server.commands.count("doPTPinJS") == 1 and server.moves == [] and arm.moves == 0
+    assert "it stands still at" in str(caught.value) and "that move did not run" in str(caught.value)
+    np.testing.assert_allclose(arm.last_measured, X0, atol=1e-3)
 
 
 # ------------------------------------------------------------------ the client on the fake
@@ -605,30 +615,122 @@ def run_steps(server, n=3, **options):
 
 
 @pytest.mark.parametrize(
-    "faults",
+    "faults, options",
     [
-        dict(split=3),
-        dict(split=1, split_pause=0.0),
-        dict(coalesce=True),
-        dict(delay=0.05),
-        dict(move_time=0.2),
-        dict(race=0.05),
+        (dict(split=3), {}),
+        (dict(split=1, split_pause=0.0), {}),
+        (dict(coalesce=True), {}),
+        (dict(delay=0.05), {}),
+        # every reply late, within the reply timeout: waited for, never asked for again
+        (dict(delay=0.7), dict(reply_timeout=3.0)),
+        (dict(move_time=0.2), {}),
     ],
 )
-def test_survivable_faults(faults):
+def test_survivable_faults(faults, options):
     reference_env, faulty_env = physics_env(), physics_env()
     with fake(reference_env) as server:
-        reference = run_steps(server)
-    # Only the race loses commands: there the client must send them again, quickly. With the
-    # other faults every command is answered, so the default (0.5 s) keeps a slow reply on a
-    # loaded machine from being asked for twice.
-    resend = {"resend_after": 0.02} if "race" in faults else {}
+        reference = run_steps(server, **options)
+    expected = list(server.commands)
     with fake(faulty_env, **faults) as server:
-        observed = run_steps(server, **resend)
+        observed = run_steps(server, **options)
     for a, b in zip(reference, observed, strict=True):
         np.testing.assert_array_equal(a, b)
+    assert server.commands == expected  # the same commands, each once
+    assert server.errors == [] and server.lost == []
     reference_env.close()
     faulty_env.close()
+
+
+def _set_fault(server, name):
+    """Turns on the fault ``name`` at the next command."""
+    now = len(server.commands)
+    if name == "late":  # every reply (the reading thread's too) later than the client waits
+        server.faults.delay = 3.0
+    elif name == "silent":  # nothing answers from the next command on
+        server.faults.silent_after = now
+    elif name == "silent at the move":  # the target is stored, the move's word is never answered
+        server.faults.silent_after = now + 1
+    elif name == "race":  # the server loses main-thread commands
+        server.faults.race = 0.5
+    elif name == "hang":  # the move is acknowledged, its end never reported
+        server.faults.hang_moves = True
+    elif name == "slow":  # the move outlasts the client's wait many times
+        server.faults.move_time = 5.0
+    else:
+        raise AssertionError(name)
+
+
+@pytest.mark.parametrize("name", ["late", "silent", "silent at the move", "race", "hang", "slow"])
+def test_after_a_fault_no_move_runs_and_no_command_is_sent_again(sim, name):
+    with fake(sim) as server:
+        arm = make_arm(server, reply_timeout=0.5, move_slack=0.3)
+        arm.reset()
+        arm.step(X0 + 0.5)
+        _set_fault(server, name)
+        begun = len(server.commands)
+        with pytest.raises(ArmError, match="asked where the arm is") as caught:
+            for i in range(5):
+                arm.step(X0 + 0.5 * (i + 2))
+        assert not arm.connected
+        completed = arm.moves
+    # server.stop() joined the fake's threads: every move it will ever run is in server.moves
+    commands = server.commands[begun:]
+    sent = [c for c in commands if c not in ("getJointsPositions", "end")]
+    ptp = sent.count("doPTPinJS")
+    assert len(server.moves) <= completed + 1 and ptp <= 1 + (completed - 2)  # at most the move in progress
+    assert len(server.moves) - 2 <= ptp  # each move the fake ran was sent, once
+    targets = [c for c in sent if c.startswith("jp_")]
+    assert len(targets) == len(set(targets)) and ptp <= len(targets)  # no command twice
+    # after the command that got no answer: only joint readings and the client's end
+    last = max(i for i, c in enumerate(commands) if c not in ("getJointsPositions", "end"))
+    assert set(commands[last + 1 :]) <= {"getJointsPositions", "end"} and commands[-1] == "end"
+    message = str(caught.value)
+    if name in ("hang", "race"):
+        assert "stands still at" in message and "the move ran" in message
+        np.testing.assert_allclose(arm.last_measured, server.moves[-1][1], atol=0.05)
+    elif name == "slow":
+        assert "still moving at" in message and "watch it" in message
+        before, target = server.moves[-1]
+        assert np.all(np.abs(arm.last_measured - target) < np.abs(target - before))  # on its way
+    else:
+        assert "no answer" in message and "watch it" in message
+
+
+def test_a_reply_nobody_asked_for_is_an_error_not_data():
+    a, b = socket.socketpair()
+    arm = KstArm("127.0.0.1", 1, target=TARGET, x0=X0, envelope=envelope(), connect=False, **FAST)
+    arm._sock, arm._reader = a, LineReader(a)  # a hand-made controller on the other end
+    b.sendall(b"done\n")  # a duplicate acknowledgement, before the client asks anything
+    with pytest.raises(ArmProtocolError, match="answers nothing the client asked"):
+        arm.read_joints()
+    assert not arm.connected
+    b.settimeout(1.0)
+    received = b""
+    while chunk := b.recv(1024):
+        received += chunk
+    assert received == b"end\n"  # the question was never sent
+    b.close()
+
+
+def test_a_joint_reading_that_disagrees_with_the_completed_move_stops_the_run(sim):
+    with fake(sim) as server:
+        arm = make_arm(server)
+        arm.reset()
+        measured = server.joints_now
+        server.joints_now = lambda: measured() + np.array([59.0, 0, 0, 0, 0, 0, 0])
+        with pytest.raises(ArmProtocolError, match=r"joint A1 at 199 degrees, 59 degrees from the target 140"):
+            arm.step(X0)
+        assert not arm.connected
+        assert "Check on the pendant" in str(arm._failed)
+    assert server.commands.count("doPTPinJS") == len(server.moves) == 2  # nothing moved after it
+
+
+def test_a_slow_server_at_connection_is_told_apart_from_a_used_up_one(sim):
+    with fake(sim, delay=2.0) as server:
+        with pytest.raises(ArmTimeout, match="later than the client waits") as caught:
+            make_arm(server, reply_timeout=1.0)
+        assert "used it up" not in str(caught.value)
+    assert server.commands.count("jRelVel_0.1_") == 1
 
 
 def test_delay_longer_than_the_reply_timeout_is_a_timeout(sim):
@@ -670,9 +772,11 @@ def test_silent_controller_is_a_timeout(sim):
         with pytest.raises(ArmTimeout):
             arm.step(X0 + 1.0)
         assert not arm.connected
-        # nothing after the unanswered command but the client's 'end' as it closes the link
+        # nothing after the unanswered command but a question where the arm is, and the
+        # client's 'end' as it closes the link
         wait_for(lambda: server.commands[-1] == "end", "the client's end")
-        assert server.commands[-2].startswith("jp_") and server.commands[-1] == "end"
+        assert server.commands[-3:] == [server.commands[-3], "getJointsPositions", "end"]
+        assert server.commands[-3].startswith("jp_")
 
 
 def test_move_that_never_ends_is_a_timeout(sim):

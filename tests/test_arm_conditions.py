@@ -20,7 +20,7 @@ from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning, MeasurementNoise
 X0 = np.array([140.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 TARGET = np.array([-600.0, 400.0, 750.0])
 SCALE = 0.002
-FAST = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=SCALE, resend_after=0.2)
+FAST = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=SCALE)
 
 
 def physics(noise=None):

@@ -470,7 +470,7 @@ def test_a_dropped_link_ends_cleanly_and_the_run_resumes_after_a_restart(tmp_pat
     limits = sim.joint_limits
     envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + 2, limits[:, 1] - 2, max_step=75.0, center=x0, max_distance=100.0)
     path = tmp_path / "arm.jsonl"
-    timing = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=0.002, resend_after=0.2)
+    timing = dict(connect_timeout=2.0, reply_timeout=1.0, time_scale=0.002)
 
     def attempt(server, resume=False):
         # A resumed run finds the arm where the link dropped: return_to_start lets reset()

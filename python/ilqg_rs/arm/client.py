@@ -23,7 +23,9 @@ Before the first move the reported joints must match ``x0`` within ``start_toler
 degrees, else :class:`ArmStartMismatch` is raised and nothing moves. Every link failure
 (refused or dropped connection, a reply that does not come, a reply that does not parse, a
 ``nak``) closes the socket and raises a typed :class:`ArmError` whose message says what to do;
-no call blocks longer than its timeout. The server serves one connection per application
+no call blocks longer than its timeout. Every command is sent once: a lost or late reply is
+never answered by sending the command again; during a move the client then asks where the arm
+is (``getJointsPositions``, until it stands still) and says so in the error. The server serves one connection per application
 start, so the client never reconnects on its own: after a failure the operator restarts the
 application on the pendant, and a run with a log resumes from it.
 """
@@ -61,6 +63,8 @@ _EEF_FRAMES = ("flange", "tcp")
 _JOINT_BOUND = 2 * math.pi
 #: A position beyond 100 m (mm) is not a reading of this arm.
 _POSITION_BOUND = 1e5
+#: Degrees: two joint readings this close are an arm standing still.
+_SETTLED = 0.005
 _ENVELOPE_FIELDS = ("low", "high", "max_step", "center", "max_distance", "mode")
 
 
@@ -121,12 +125,10 @@ class KstArm:
         move_margin, move_slack: the wait for the end of a move is ``time_scale`` times
             ``move_margin`` times its predicted duration (:meth:`predicted_move_time`), plus
             ``move_slack`` seconds (for acceleration, settling and the link).
-        resend_after: seconds after which a command of the server's main thread
-            (``jRelVel``, ``TFtrans``, ``doPTPinJS``, ``Eef_pos``) that got no reply (not a
-            byte of one) is sent again, until ``reply_timeout``: the server loses a command that arrives while it
-            clears the previous one. Sending it again is safe there (the server holds one
-            command at a time, and clears a copy that arrives while it still works on the
-            first). None: never.
+        arrival_tolerance: degrees (per joint): the joints read after a completed move must lie
+            this close to its target, else the run stops (:class:`ArmProtocolError`: a reading
+            or a joint that disagrees with the move it just completed). The controller's
+            point-to-point moves end within hundredths of a degree of their targets.
         time_scale: the controller's time relative to real time, for the move timeouts: 1 for a
             real arm; a simulated one that runs faster (``FakeKstServer(time_scale=...)``) needs
             its own value.
@@ -179,7 +181,7 @@ class KstArm:
         reply_timeout: float = 5.0,
         move_margin: float = 1.5,
         move_slack: float = 5.0,
-        resend_after: float | None = 0.5,
+        arrival_tolerance: float = 0.5,
         time_scale: float = 1.0,
         start_tolerance: float = 0.1,
         exact_start: bool = False,
@@ -204,7 +206,7 @@ class KstArm:
         if self.move_margin < 1.0:
             raise ValueError(f"move_margin: expected a number >= 1, got {move_margin!r}")
         self.move_slack = _positive("move_slack", move_slack, allow_zero=True)
-        self.resend_after = None if resend_after is None else _positive("resend_after", resend_after)
+        self.arrival_tolerance = _positive("arrival_tolerance", arrival_tolerance)
         self.time_scale = _positive("time_scale", time_scale)
         self.start_tolerance = _positive("start_tolerance", start_tolerance)
         joint_margin = _positive("joint_margin", joint_margin, allow_zero=True)
@@ -272,8 +274,15 @@ class KstArm:
         #: Seconds of motion measured so far: from each ``doPTPinJS``'s acknowledgement to the
         #: end of its move, in the controller's time (divided by ``time_scale``).
         self.motion_time = 0.0
-        #: Commands sent again because the server lost them (see ``resend_after``).
-        self.resends = 0
+        #: Whether the last exchange was with the server's main thread (see :meth:`_exchange`).
+        self._after_main = False
+        # The move in progress (from, to degrees, and the seconds allowed for it), for _locate.
+        self._in_motion = False
+        self._moving_from: np.ndarray | None = None
+        self._moving_to: np.ndarray | None = None
+        self._motion_budget = 0.0
+        #: What the client learned about the arm after its last failure (see :meth:`_locate`).
+        self.located: str | None = None
         if connect:
             self.connect()
 
@@ -343,17 +352,10 @@ class KstArm:
                 time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock, self._reader, self._failed = sock, LineReader(sock), None
+        self._after_main, self.located = False, None
         reconnecting = self._x is not None
         try:
-            try:
-                self._command_ack(kst.encode_relative_velocity(self.relative_velocity))
-            except ArmTimeout as exc:
-                raise ArmTimeout(
-                    f"connected to {self.host}:{self.port}, but the server does not answer ({exc}): it serves one "
-                    "connection per start and never answers another, so an earlier client (or a dropped link) "
-                    "used it up. Restart the server application on the pendant and connect within "
-                    f"{kst.ACCEPT_WINDOW:g} s"
-                ) from None
+            self._first_exchange(kst.encode_relative_velocity(self.relative_velocity))
             if self.eef_frame == "tcp":
                 self._command_ack(kst.encode_tool_frame(self.tcp_offset))
             joints = self._read_joints()
@@ -371,6 +373,35 @@ class KstArm:
             self._close_socket(send_end=self._sock is not None)
             raise
         return joints.copy()
+
+    def _first_exchange(self, line: str) -> None:
+        """The session's first command: a server that does not answer it in time is told apart
+        from one that answers late (the client waits as long again for a late reply)."""
+        self._send(line)
+        context = f"connected to {self.host}:{self.port}, but {line!r} got no reply within {self.reply_timeout:g} s"
+        try:
+            reply = self._read(self.reply_timeout, context, keep_on_timeout=True)
+        except ArmTimeout:
+            started = time.monotonic()
+            late = self._late_reply(self.reply_timeout)
+            if late is not None:
+                raise self._fail(
+                    ArmTimeout(
+                        f"{context}: its reply {late!r} came {self.reply_timeout + time.monotonic() - started:.3g} s "
+                        "after it was sent. The server answers, later than the client waits: give a longer reply "
+                        f"timeout (reply_timeout, --reply-timeout); {kst.RESTART_ADVICE}"
+                    )
+                ) from None
+            raise self._fail(
+                ArmTimeout(
+                    f"{context}, nor within {self.reply_timeout:g} s more: the server does not answer. It serves one "
+                    "connection per start and never answers another, so an earlier client (or a dropped link) may "
+                    "have used it up, or the application is stuck. Restart the server application on the pendant "
+                    f"and connect within {kst.ACCEPT_WINDOW:g} s"
+                )
+            ) from None
+        self._after_main = line.startswith(kst.MAIN_THREAD_WORDS)
+        self._check_ack(line, reply)
 
     def _check_near(self, joints: np.ndarray, expected: np.ndarray, what: str) -> None:
         error = np.abs(joints - expected)
@@ -450,10 +481,81 @@ class KstArm:
     def _fail(self, error: ArmError) -> ArmError:
         """Closes the link after ``error`` and returns it. While the link is up the client
         sends ``end`` first, so that the server application ends instead of waiting for a
-        client that is gone (a move in progress still finishes)."""
+        client that is gone (a move in progress still finishes). During a move (its target
+        sent, its end or its readings not yet received) the client first asks where the arm is
+        (:meth:`_locate`) and adds the answer to the message; it sends nothing else."""
+        if self._in_motion and self._sock is not None and not isinstance(error, ArmConnectionError):
+            self._in_motion = False
+            self.located = self._locate()
+            error.args = (f"{error}. {self.located}",)
         self._failed = error
         self._close_socket(send_end=not isinstance(error, ArmConnectionError))
         return error
+
+    def _locate(self) -> str:
+        """Where the arm is after a lost, late or unexpected reply during a move, for the
+        operator: the joints read with ``getJointsPositions`` (answered by the server's reading
+        thread, whatever its main thread does) until two readings agree, for at most the
+        move's timeout. No move and no other command is sent again: a second copy of a command
+        the server did receive could move the arm twice. Lines that are not a joint reading
+        (late or duplicate replies) are counted, never taken as data. The last reading becomes
+        :attr:`last_measured`."""
+        sock, reader = self._sock, self._reader
+        assert sock is not None and reader is not None  # the caller checked the link
+        start, goal = self._moving_from, self._moving_to
+        deadline = time.monotonic() + self._motion_budget
+        poll = min(0.5, max(0.05, 0.5 * self.time_scale))  # seconds between readings
+        strays: list[str] = []
+        previous: np.ndarray | None = None
+        asked = f"Nothing was sent again; asked where the arm is ({kst.CMD_GET_JOINTS})"
+        while True:
+            try:
+                sock.settimeout(self.reply_timeout)
+                sock.sendall(kst.CMD_GET_JOINTS.encode("ascii") + b"\n")
+                reply_deadline = time.monotonic() + self.reply_timeout
+                reading = None
+                while reading is None:
+                    line = reader.read_line(max(0.0, reply_deadline - time.monotonic()))
+                    try:
+                        reading = np.degrees(kst.parse_fields(line, _N_JOINTS, bound=_JOINT_BOUND))
+                    except ArmProtocolError:
+                        strays.append(line)
+            except (OSError, ArmError) as exc:
+                where = "" if previous is None else f" (it last read {np.round(previous, 3).tolist()} degrees)"
+                return (
+                    f"{asked}: no answer ({exc}){where}{self._strays(strays)}. The arm may still be moving, or "
+                    "make the move it was sent: watch it and stop it on the pendant if needed (KST has no word "
+                    "to stop a move)"
+                )
+            self._x = reading
+            if previous is not None and np.max(np.abs(reading - previous)) <= _SETTLED:
+                break
+            if time.monotonic() >= deadline:
+                return (
+                    f"{asked}: it was still moving at {np.round(reading, 3).tolist()} degrees{self._strays(strays)}: "
+                    "watch it and stop it on the pendant if needed (KST has no word to stop a move)"
+                )
+            previous = reading
+            time.sleep(poll)
+        if goal is not None and np.max(np.abs(reading - goal)) <= self.arrival_tolerance:
+            verdict = "at the target of the move in progress (the move ran)"
+        elif start is not None and np.max(np.abs(reading - start)) <= self.arrival_tolerance:
+            verdict = "where the move in progress started (that move did not run)"
+        elif goal is not None:
+            verdict = f"{np.max(np.abs(reading - goal)):.3g} degrees from the target of the move in progress"
+        else:
+            verdict = "where it stopped"
+        return f"{asked}: it stands still at {np.round(reading, 3).tolist()} degrees, {verdict}{self._strays(strays)}"
+
+    @staticmethod
+    def _strays(strays: list[str]) -> str:
+        if not strays:
+            return ""
+        shown = ", ".join(repr(line) for line in strays[:3]) + (", ..." if len(strays) > 3 else "")
+        return (
+            f"; {len(strays)} late or unexpected replies arrived meanwhile ({shown}): the controller answers, "
+            "later than the client waited"
+        )
 
     def _require_link(self) -> tuple[socket.socket, LineReader]:
         if self._sock is None or self._reader is None:
@@ -462,7 +564,16 @@ class KstArm:
         return self._sock, self._reader
 
     def _send(self, line: str) -> None:
-        sock, _ = self._require_link()
+        sock, reader = self._require_link()
+        stray = reader.unread()
+        if stray:
+            raise self._fail(
+                ArmProtocolError(
+                    f"before sending {line!r}: the controller sent {stray!r}, which answers nothing the client "
+                    "asked (a duplicate or late reply: the replies are out of step with the commands, so none "
+                    f"of them is taken as data); {kst.RESTART_ADVICE}"
+                )
+            )
         try:
             sock.settimeout(self.reply_timeout)
             sock.sendall(line.encode("ascii") + b"\n")
@@ -475,7 +586,7 @@ class KstArm:
 
     def _read(self, timeout: float, context: str, *, keep_on_timeout: bool = False) -> str:
         """The next reply line within ``timeout``; ``nak`` is an :class:`ArmNak`. Every fault
-        closes the link, except a timeout with ``keep_on_timeout`` (the caller sends again)."""
+        closes the link, except a timeout with ``keep_on_timeout`` (the caller reports it)."""
         _, reader = self._require_link()
         try:
             reply = reader.read_line(timeout)
@@ -496,29 +607,42 @@ class KstArm:
             )
         return reply
 
+    def _late_reply(self, wait: float) -> str | None:
+        """The line that arrives within ``wait`` seconds after a reply did not come in time,
+        or None (read only to tell a slow server from a silent one)."""
+        _, reader = self._require_link()
+        try:
+            return reader.read_line(wait)
+        except ArmError:
+            return None
+
     def _exchange(self, line: str, timeout: float) -> str:
-        """Sends ``line`` and returns its (first) reply within ``timeout`` seconds. A word of
-        the server's main thread that got no reply after ``resend_after`` seconds is sent again
-        (the server lost it while clearing the previous command)."""
+        """Sends ``line`` once and returns its reply within ``timeout`` seconds.
+
+        A command is never sent twice: a reply that does not come is a fault (:meth:`_fail`).
+        The server loses a command of its main thread (:data:`~ilqg_rs.arm.protocol.MAIN_THREAD_WORDS`)
+        that arrives between that thread's previous reply and its clearing of the command slot,
+        so two such commands never follow each other: a joint reading (answered by the reading
+        thread) goes between them."""
+        main = line.startswith(kst.MAIN_THREAD_WORDS)
+        if main and self._after_main:
+            self._query(kst.CMD_GET_JOINTS, _N_JOINTS, bound=_JOINT_BOUND)
         self._send(line)
         context = f"waiting for the reply to {line!r}"
-        if self.resend_after is None or not line.startswith(kst.MAIN_THREAD_WORDS):
-            return self._read(timeout, context)
-        deadline = time.monotonic() + timeout
-        while True:
-            wait = min(self.resend_after, max(deadline - time.monotonic(), 0.0))
-            try:
-                return self._read(wait, context, keep_on_timeout=True)
-            except ArmTimeout:
-                if time.monotonic() >= deadline:
-                    raise self._fail(
-                        ArmTimeout(f"{context}: no reply within {timeout:g} s; {kst.RESTART_ADVICE}")
-                    ) from None
-            _, reader = self._require_link()
-            if reader.pending:
-                continue  # a reply is arriving: the command was not lost, sending it again would be answered twice
-            self._send(line)
-            self.resends += 1
+        try:
+            reply = self._read(timeout, context, keep_on_timeout=True)
+        except ArmTimeout:
+            why = (
+                " (the server loses a command of its main thread that arrives while it clears the previous one, "
+                "or it answers later than the client waits)"
+                if main
+                else ""
+            )
+            raise self._fail(
+                ArmTimeout(f"{context}: no reply within {timeout:g} s{why}; {kst.RESTART_ADVICE}")
+            ) from None
+        self._after_main = main
+        return reply
 
     def _command_ack(self, line: str, timeout: float | None = None) -> None:
         reply = self._exchange(line, self.reply_timeout if timeout is None else timeout)
@@ -746,32 +870,59 @@ class KstArm:
         raise _refusal(f"reset: the envelope allows no move from {x.tolist()} toward x0 {goal.tolist()} degrees")
 
     def _execute(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Sends one move to the envelope-approved ``safe`` (degrees) and measures the result."""
+        """Sends one move to the envelope-approved ``safe`` (degrees), each of its commands
+        once, and measures the result. A fault from the target's ``jp_`` to the readings after
+        the move is reported with where the arm is then (:meth:`_locate`)."""
         radians = self._wire_radians(safe, x)
         target = np.degrees(radians)
         predicted = kst.move_duration(x, target, self.relative_velocity, self.override)
         timeout = self.time_scale * self.move_margin * predicted + self.move_slack
-        self._command_ack(kst.encode_joint_target(radians, self.decimals))
-        self.last_command = self._last_target = target
-        self._check_ack(kst.CMD_PTP_JOINTS, self._exchange(kst.CMD_PTP_JOINTS, self.reply_timeout))
-        started = time.monotonic()
-        context = "waiting for the end of the move (doPTPinJS)"
+        self._in_motion, self._moving_from, self._moving_to = True, x.copy(), target
+        self._motion_budget = timeout
         try:
-            end = self._read(timeout, context, keep_on_timeout=True)
-        except ArmTimeout:
-            raise self._fail(
-                ArmTimeout(
-                    f"{context}: not within {timeout:.3g} s (the move was predicted to take {predicted:.3g} s at "
-                    f"relative velocity {self.relative_velocity:g} and override {100 * self.override:g} %). The arm "
-                    "may still be moving: KST has no word to stop it, so watch it and stop it on the pendant if "
-                    "needed. If the pendant's override is lower than "
-                    f"{100 * self.override:g} %, give the lower one (override=...); {kst.RESTART_ADVICE}"
-                )
-            ) from None
-        self._check_ack(kst.CMD_PTP_JOINTS + " (end of the move)", end)
-        self.motion_time += (time.monotonic() - started) / self.time_scale
-        self.moves += 1
-        return self.measure()
+            self._command_ack(kst.encode_joint_target(radians, self.decimals))
+            self.last_command = self._last_target = target
+            self._check_ack(kst.CMD_PTP_JOINTS, self._exchange(kst.CMD_PTP_JOINTS, self.reply_timeout))
+            started = time.monotonic()
+            context = "waiting for the end of the move (doPTPinJS)"
+            try:
+                end = self._read(timeout, context, keep_on_timeout=True)
+            except ArmTimeout:
+                raise self._fail(
+                    ArmTimeout(
+                        f"{context}: not within {timeout:.3g} s (the move was predicted to take {predicted:.3g} s at "
+                        f"relative velocity {self.relative_velocity:g} and override {100 * self.override:g} %). The "
+                        "arm may still be moving: KST has no word to stop it, so watch it and stop it on the pendant "
+                        f"if needed. If the pendant's override is lower than {100 * self.override:g} %, give the "
+                        f"lower one (override=...); {kst.RESTART_ADVICE}"
+                    )
+                ) from None
+            self._check_ack(kst.CMD_PTP_JOINTS + " (end of the move)", end)
+            self.motion_time += (time.monotonic() - started) / self.time_scale
+            self.moves += 1
+            joints = self.measure()
+            self._check_arrival(joints, target)
+            return joints
+        finally:
+            self._in_motion = False
+
+    def _check_arrival(self, joints: np.ndarray, target: np.ndarray) -> None:
+        """The joints read after a completed move lie within ``arrival_tolerance`` of its target."""
+        error = np.abs(joints - target)
+        if np.max(error) <= self.arrival_tolerance:
+            return
+        j = int(np.argmax(error))
+        raise self._fail(
+            ArmProtocolError(
+                f"after the move to {np.round(target, 3).tolist()} degrees, which the controller reported "
+                f"complete, it reports joint A{j + 1} at {joints[j]:.4g} degrees, {error[j]:.3g} degrees from the "
+                f"target {target[j]:.4g} (arrival_tolerance {self.arrival_tolerance:g}): the reading, or the arm, "
+                "is not what the move says. The run stopped and nothing more is sent. Check on the pendant where "
+                "the arm is and why (a wrong joint reading, a collision, a joint pushed by hand, another "
+                "application moving the arm), and that the server application is the one this client expects, "
+                f"before running again; {kst.RESTART_ADVICE}"
+            )
+        )
 
     def _remember(self, joints: np.ndarray, pose: tuple[np.ndarray, np.ndarray] | None) -> None:
         if pose is None:

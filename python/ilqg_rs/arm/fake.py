@@ -226,6 +226,8 @@ class FakeKstServer:
         self.relative_velocity: float | None = None
         self.light = False
         self.joints = np.asarray(env.reset(), dtype=np.float64).copy()  # degrees
+        # The move in progress: (joints before, after, wall-clock start, wall-clock seconds).
+        self._motion: tuple[np.ndarray, np.ndarray, float, float] | None = None
         self._lock = threading.Lock()
         self._app: _Application | None = None
         self.port: int | None = None
@@ -277,6 +279,17 @@ class FakeKstServer:
         with self._lock:
             lines = [c for c in self.commands if c.startswith("jp_")]
         return np.array([np.degrees(kst.parse_fields(c[3:], 7, "jp")) for c in lines]).reshape(-1, 7)
+
+    def joints_now(self) -> np.ndarray:
+        """The joints (7,) degrees the controller measures now: during a move they go from the
+        start to the end of the move in its predicted time (all joints together), then stay."""
+        with self._lock:
+            motion, joints = self._motion, self.joints.copy()
+        if motion is None:
+            return joints
+        before, after, started, seconds = motion
+        fraction = 1.0 if seconds <= 0 else min(1.0, (time.monotonic() - started) / seconds)
+        return before + fraction * (after - before)
 
     def _launch(self) -> None:
         listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -403,8 +416,7 @@ class FakeKstServer:
         if line.startswith(kst.CMD_JOINT_TARGET):
             self._joint_target(app, line)
         elif line.startswith(kst.CMD_GET_JOINTS):
-            with self._lock:
-                joints = self.joints.copy()
+            joints = self.joints_now()
             self._reply(app, kst.format_fields(np.radians(joints)) + "\n")
             app.set_slot("")
         elif line.startswith((kst.CMD_BLUE_ON, kst.CMD_BLUE_OFF)):
@@ -544,10 +556,13 @@ class FakeKstServer:
             before = self.joints.copy()
         duration = kst.move_duration(before, target, app.rel_vel, self.override) + self.settle_time
         after = np.asarray(self.env.step(target), dtype=np.float64).copy()
+        travel = self.time_scale * (duration - self.settle_time) + self.faults.move_time
+        with self._lock:
+            self._motion = (before, after, time.monotonic(), travel)
         # the arm finishes a move it started even when the application ends meanwhile
         stopped = app.stopping.wait(self.time_scale * duration + self.faults.move_time)
         with self._lock:
-            self.joints = after
+            self.joints, self._motion = after, None
             self.moves.append((before, target.copy()))
             self.move_durations.append(duration)
         if stopped:

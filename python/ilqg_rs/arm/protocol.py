@@ -359,6 +359,20 @@ class LineReader:
         """Bytes received but not yet returned as a line."""
         return bytes(self._buffer)
 
+    def unread(self) -> bytes:
+        """Bytes received and not yet returned as a line, those already waiting in the socket
+        included, without waiting for more (a reply nobody asked for shows here)."""
+        try:
+            self._sock.settimeout(0.0)
+            while len(self._buffer) <= self.max_line:
+                data = self._sock.recv(self.chunk)
+                if not data:
+                    break  # closed by the peer: the next read says so
+                self._buffer += data
+        except OSError:  # nothing waiting (BlockingIOError), or a socket error the next read reports
+            pass
+        return bytes(self._buffer)
+
     def read_line(self, timeout: float) -> str:
         """The next line without its newline, waiting at most ``timeout`` seconds in all."""
         deadline = time.monotonic() + timeout
