@@ -3,6 +3,7 @@ checks its arguments, the run log and the arm's pose before anything moves, says
 after a failure, and ends with a documented exit code, never a traceback."""
 
 import json
+import os
 import re
 import socket
 import subprocess
@@ -103,6 +104,66 @@ def test_no_confirmation_moves_nothing(tmp_path):
     assert done.returncode == 1
     assert "not started" in done.stderr and server.moves == []
     assert_clean(done)
+    assert server.commands[-1] == "end" and any(event.endswith("ended (end)") for event in server.events)
+
+
+def test_the_session_holds_the_log_locked_from_before_connecting(tmp_path):
+    import selectors
+
+    from ilqg_rs.runlog import RunLogLocked
+
+    log = tmp_path / "run.jsonl"
+    with fake(fake_arm()) as server:
+        command = [sys.executable, "-m", "ilqg_rs", "arm", "--host", "127.0.0.1", "--port", str(server.port)]
+        command += ["--target", *TARGET, "--log", str(log), "--reply-timeout", "2", "--connect-timeout", "1"]
+        with subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as child:
+            assert child.stdout is not None and child.stdin is not None
+            selector = selectors.DefaultSelector()
+            selector.register(child.stdout, selectors.EVENT_READ)
+            shown = b""
+            while b"Type 'yes'" not in shown:  # the prompt: connected, the plan printed
+                assert selector.select(timeout=120), shown
+                chunk = os.read(child.stdout.fileno(), 4096)
+                assert chunk, shown
+                shown += chunk
+            with pytest.raises(RunLogLocked):  # a second run on the log stops before it moves
+                RunLog(log, write=True)
+            child.stdin.write(b"no\n")
+            child.stdin.close()
+            assert child.wait(timeout=60) == 1
+    assert server.moves == []
+
+
+def in_process(port, log, *extra):
+    """``main`` in this process (for failures injected into ``learn``)."""
+    from ilqg_rs.cli import main
+
+    return main(
+        ["arm", "--host", "127.0.0.1", "--port", str(port), "--target", *TARGET, "--log", str(log)]
+        + ["--reply-timeout", "2", "--connect-timeout", "1", *QUICK, "--yes", *extra]
+    )
+
+
+@pytest.mark.parametrize(
+    "failure, code",
+    [
+        (ValueError("learn: a bad start"), 2),
+        (ilqg_rs.arm.ArmProtocolError("a garbled reply"), 3),
+        (ilqg_rs.arm.ArmStartMismatch("the arm is elsewhere"), 5),
+        (KeyboardInterrupt(), 130),
+    ],
+)
+def test_every_exit_while_learning_ends_the_session(tmp_path, monkeypatch, capsys, failure, code):
+    def failing_learn(env, learner, **options):
+        env.reset()  # the arm moves to the start, then learning fails
+        raise failure
+
+    monkeypatch.setattr(ilqg_rs, "learn", failing_learn)
+    with fake(fake_arm()) as server:
+        assert in_process(server.port, tmp_path / "run.jsonl") == code
+    # the client sent 'end' before returning (stopping the fake reads what was sent)
+    assert server.commands[-1] == "end" and any(event.endswith("ended (end)") for event in server.events)
+    assert "Traceback" not in capsys.readouterr().err
 
 
 def test_confirmed_run_learns_inside_the_envelope(tmp_path):
@@ -221,6 +282,21 @@ def test_a_log_from_another_start_pose_is_exit_5_and_nothing_moves(tmp_path):
     assert "--return-to-start" in done.stderr
     assert_clean(done)
     assert server.moves == [] and not any(c.startswith(("jp_", "doPTP")) for c in server.commands)
+    assert server.commands[-1] == "end" and any(event.endswith("ended (end)") for event in server.events)
+
+
+def test_a_finished_log_is_exit_5_before_connecting_and_suggests_no_move(tmp_path):
+    log = tmp_path / "run.jsonl"
+    with fake(fake_arm()) as server:
+        assert run_cli(server.port, log, *QUICK, "--yes").returncode == 0
+    for extra in ((), ("--return-to-start",)):
+        with fake(fake_arm()) as server:
+            done = run_cli(server.port, log, *QUICK, "--yes", *extra)
+        assert done.returncode == 5, done.stdout + done.stderr
+        assert "is finished: it reached 1 mm" in done.stderr and "nothing was connected or moved" in done.stderr
+        assert "--return-to-start" not in done.stderr and "reached 1.0 mm:" not in done.stdout
+        assert_clean(done)
+        assert server.connections == 0 and server.moves == []
 
 
 def test_return_to_start_brings_the_arm_back_through_the_envelope(tmp_path):

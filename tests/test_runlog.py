@@ -256,6 +256,50 @@ def test_a_second_writer_fails_at_once_and_the_first_run_is_unharmed(tmp_path):
     assert iterations == list(range(1, history.iterations + 1))
 
 
+class ResetMeddler(Flaky):
+    """Tries, during its own run's first reset (the move to the start), to run a second
+    learn() on the same log: the first run holds the lock before anything moves."""
+
+    def __init__(self, path):
+        super().__init__(10**9)
+        self.path, self.attempt, self.intruder = path, None, None
+
+    def reset(self):
+        if self.attempt is None:
+            self.intruder = Flaky(10**9)
+            try:
+                ilqg_rs.learn(self.intruder, learner("task"), progress=False, log=self.path)
+                self.attempt = "ran"
+            except RunLogLocked as exc:
+                self.attempt = exc
+        return super().reset()
+
+
+def test_the_log_is_locked_before_the_first_reset_so_the_loser_never_moves(tmp_path):
+    path = tmp_path / "run.jsonl"
+    env = ResetMeddler(path)
+    history = ilqg_rs.learn(env, learner("task"), progress=False, log=path)
+    assert isinstance(env.attempt, RunLogLocked)
+    assert env.intruder.resets == 0 and env.intruder.moves == 0  # the loser did not move to the start
+    assert history.converged and RunLog(path).start is not None
+
+
+def test_a_log_held_open_by_the_caller_is_used_and_left_locked(tmp_path):
+    path = tmp_path / "run.jsonl"
+    with RunLog(path, write=True) as held:
+        history = ilqg_rs.learn(Flaky(10**9), learner("task"), progress=False, log=held)
+        assert held.is_locked() is False and RunLog(path).is_locked()  # still held by this caller
+        other = Flaky(10**9)
+        with pytest.raises(RunLogLocked):
+            ilqg_rs.learn(other, learner("task"), progress=False, log=path)
+        assert other.resets == 0
+    assert [r["iteration"] for r in RunLog(path).records if r["kind"] == "update"] == [
+        row["iteration"] for row in history.rows
+    ]
+    with pytest.raises(ValueError, match="open to read only"):
+        ilqg_rs.learn(Flaky(10**9), learner("task"), progress=False, log=RunLog(path))
+
+
 def test_a_log_locked_by_another_process_is_refused(tmp_path):
     path = tmp_path / "run.jsonl"
     with lock_held_by_another_process(path):

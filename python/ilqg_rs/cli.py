@@ -178,22 +178,49 @@ def _farthest(joints: Any, pose: Any) -> tuple[float, int]:
     return float(np.max(error)), int(np.argmax(error)) + 1
 
 
-def _open_log(path: str) -> Any:
-    """The run log at ``path`` (read only), or :class:`_Stop` with code 2."""
-    from ilqg_rs.runlog import RunLog
+def _open_log(path: str, write: bool) -> Any:
+    """The run log at ``path`` (``write``: opened to write, its lock held until it is closed,
+    a torn last line removed; else read only), or :class:`_Stop` with code 2."""
+    from ilqg_rs.runlog import RunLog, RunLogLocked
 
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise _Stop(EXIT_USAGE, f"--log: the directory {directory!r} does not exist")
     if os.path.isdir(path):
         raise _Stop(EXIT_USAGE, f"--log: {path!r} is a directory, not a run log file")
+    busy = f"--log: {path!r} is being written by another run; wait for it, or use another log"
     try:
-        log = RunLog(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            log = RunLog(path, write=write)
+    except RunLogLocked:
+        raise _Stop(EXIT_USAGE, busy) from None
     except (ValueError, OSError) as exc:
         raise _Stop(EXIT_USAGE, f"--log: {exc}") from None
-    if log.is_locked():
-        raise _Stop(EXIT_USAGE, f"--log: {path!r} is being written by another run; wait for it, or use another log")
+    for warning in caught:
+        print(f"note: {warning.message}")
+    if log.torn:
+        print(f"note: {path} ends in a torn line ({log.torn} bytes); a run removes it when it resumes")
+    if not write and log.is_locked():
+        raise _Stop(EXIT_USAGE, busy)
     return log
+
+
+def _finished(log: Any, args: argparse.Namespace) -> str | None:
+    """What the logged run reached when it is finished (its last iteration confirmed the
+    tolerance, or it ran ``--max-iterations``), else None: resuming it would move nothing but
+    the way back to x0."""
+    from ilqg_rs.loop import _converged
+
+    rows = [record["row"] for record in log.records if record["kind"] == "update"]
+    if not rows:
+        return None
+    last = rows[-1]
+    if _converged(last, args.tolerance):
+        return f"it reached {args.tolerance:g} mm (final distance {last['distance']:.4g} mm) in {len(rows)} iterations"
+    if len(rows) >= args.max_iterations:
+        return f"it ran its {len(rows)} iterations (final distance {last['distance']:.4g} mm)"
+    return None
 
 
 def _stopped_at(log: Any) -> dict[str, Any] | None:
@@ -203,29 +230,26 @@ def _stopped_at(log: Any) -> dict[str, Any] | None:
     return last if last is not None and last["kind"] == "arm" and last.get("event") == "stopped" else None
 
 
-def _note_stop(path: str, arm: Any, error: BaseException) -> None:
-    """Appends where the arm stopped to a run log that holds a run (for the resume's check)."""
-    from ilqg_rs.runlog import RunLog
+def _note_stop(log: Any, arm: Any, error: BaseException) -> None:
+    """Appends where the arm stopped to the run log the session holds, when it holds a run
+    (for the resume's check)."""
 
     def joints(value: Any) -> list[float] | None:
         return None if value is None else [float(v) for v in value]
 
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            with RunLog(path, write=True) as log:
-                if log.records:
-                    log.append(
-                        {
-                            "kind": "arm",
-                            "event": "stopped",
-                            "joints": joints(arm.last_measured),
-                            "command": joints(arm.last_command),
-                            "error": str(error),
-                        }
-                    )
+        if log.records:
+            log.append(
+                {
+                    "kind": "arm",
+                    "event": "stopped",
+                    "joints": joints(arm.last_measured),
+                    "command": joints(arm.last_command),
+                    "error": str(error),
+                }
+            )
     except (OSError, ValueError, RuntimeError) as exc:
-        print(f"note: could not record where the arm stopped in {path}: {exc}", file=sys.stderr)
+        print(f"note: could not record where the arm stopped in {log.path}: {exc}", file=sys.stderr)
 
 
 def _check_resumed_start(args: argparse.Namespace, log: Any, joints: Any, x0: Any, tolerance: float) -> None:
@@ -277,13 +301,16 @@ def _predicted_batch(arm: Any, learner: Any, x0: Any) -> tuple[int, float, float
 def _arm(args: argparse.Namespace) -> int:
     from ilqg_rs.arm import ArmError
 
-    arm = None
+    session: dict[str, Any] = {}
     try:
         try:
-            arm, history = _arm_run(args)
+            history = _arm_run(args, session)
         finally:
-            if arm is not None:
-                arm.close()
+            # Every exit after connecting ends the session: 'end' is sent, the link closed.
+            if session.get("arm") is not None:
+                session["arm"].close()
+            if session.get("log") is not None:
+                session["log"].close()
     except _Stop as stop:
         print(f"error: {stop}" if stop.code in (EXIT_USAGE, EXIT_START, EXIT_LINK) else str(stop), file=sys.stderr)
         return stop.code
@@ -296,22 +323,30 @@ def _arm(args: argparse.Namespace) -> int:
     return EXIT_REACHED if history.converged else EXIT_NOT_REACHED
 
 
-def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
-    """The ``arm`` command up to its outcome: ``(arm, history)`` (history None after a dry
-    run), or :class:`_Stop`. The caller closes the arm."""
+def _arm_run(args: argparse.Namespace, session: dict[str, Any]) -> Any:
+    """The ``arm`` command up to its outcome: the history (None after a dry run), or
+    :class:`_Stop`. The log it opens and the client it makes go into ``session`` as soon as
+    they exist (``"log"``, ``"arm"``): the caller closes them, whatever happens."""
     import numpy as np
 
     import ilqg_rs
     from ilqg_rs.arm import ArmError, ArmStartMismatch, KstArm
     from ilqg_rs.environment import declares_exact_measurements
     from ilqg_rs.loop import before_first_batch, bounds_from_environment, run_settings
-    from ilqg_rs.runlog import RunLogLocked, check_log
+    from ilqg_rs.runlog import RunLogLocked, environment_identity
 
-    # 1. The run log, before anything is connected.
-    log = _open_log(args.log)
+    # 1. The run log, before anything is connected: locked for the whole session (a dry run
+    # only reads it), so a second run on it stops here, before it moves anything.
+    log = session["log"] = _open_log(args.log, write=not args.dry_run)
     resuming = bool(log.records)
-    if log.torn:
-        print(f"note: {args.log} ends in a torn line ({log.torn} bytes); the run removes it when it resumes")
+    finished = _finished(log, args) if resuming else None
+    if finished is not None:
+        raise _Stop(
+            EXIT_START,
+            f"the run logged in {args.log} is finished: {finished}. There is nothing to resume, and nothing was "
+            "connected or moved. Use another --log for a new run (or a larger --max-iterations to go on with this "
+            "one)",
+        )
     logged_x0 = np.asarray(log.start["learner"]["config"]["x0"], dtype=float) if resuming else None
 
     def envelope_around(x0: Any) -> Any:
@@ -334,8 +369,8 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
 
     def check(learner: Any, settings: dict[str, Any]) -> None:
         try:
-            check_log(args.log, arm, learner, settings)
-        except (ValueError, RunLogLocked) as exc:
+            log.check(environment_identity(arm), settings, learner.__getstate__()["config"])
+        except ValueError as exc:
             raise _Stop(EXIT_USAGE, str(exc)) from None
 
     # 2. The client, not connected yet; when resuming, everything but the arm's pose is checked now.
@@ -355,6 +390,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
         )
     except ValueError as exc:
         raise _Stop(EXIT_USAGE, str(exc)) from None
+    session["arm"] = arm
     envelope = learner = settings = None
     if resuming:
         arm.envelope = envelope = envelope_around(logged_x0)
@@ -417,7 +453,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
     )
     if args.dry_run:
         print("dry run: nothing was moved")
-        return arm, None
+        return None
     if not args.yes:
         answer = input("Type 'yes' to start learning on the arm: ").strip().lower()
         if answer != "yes":
@@ -427,25 +463,25 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            history = _learn_printing_rows(arm, learner, args, log=args.log)
+            history = _learn_printing_rows(arm, learner, args, log=log)
         for warning in caught:
             print(f"note: {warning.message}")
     except ArmStartMismatch as exc:
-        _note_stop(args.log, arm, exc)
+        _note_stop(log, arm, exc)
         raise _Stop(EXIT_START, str(exc)) from None
     except ArmError as exc:
-        _note_stop(args.log, arm, exc)
+        _note_stop(log, arm, exc)
         raise _Stop(EXIT_LINK, f"stopped: {exc}\nevery completed rollout is in {args.log}") from None
     except (ValueError, RunLogLocked) as exc:
         raise _Stop(EXIT_USAGE, str(exc)) from None
     except KeyboardInterrupt:
-        _note_stop(args.log, arm, KeyboardInterrupt("interrupted"))
+        _note_stop(log, arm, KeyboardInterrupt("interrupted"))
         raise _Stop(
             EXIT_INTERRUPTED,
             "interrupted: a move in progress still ends on the controller; every completed rollout is in "
             f"{args.log}. Restart the server application on the pendant and rerun the same command to resume",
         ) from None
-    return arm, history
+    return history
 
 
 # ------------------------------------------------------------------ arguments

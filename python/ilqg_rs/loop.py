@@ -34,7 +34,7 @@ from ilqg_rs.environment import (
     reports_tool_points,
 )
 from ilqg_rs.history import History
-from ilqg_rs.runlog import Recorder, check_log
+from ilqg_rs.runlog import Recorder, RunLog
 from ilqg_rs.trajectories import Trajectories
 
 __all__ = ["before_first_batch", "bounds_from_environment", "cost_settings", "learn", "run_settings", "stalled"]
@@ -74,7 +74,7 @@ def learn(
     progress: bool = True,
     callback: Callable[[Row], None] | None = None,
     bounds_from_env: bool = True,
-    log: str | os.PathLike[str] | None = None,
+    log: str | os.PathLike[str] | RunLog | None = None,
     start_tolerance: float = 0.1,
     confirm: bool | None = None,
     confidence: float = 0.99,
@@ -128,14 +128,16 @@ def learn(
     link), the run resumes: the learner takes the logged state, the completed iterations become
     the first rows, and the rollouts already done are not repeated. A log of any other run is
     refused before the first ``env.reset()``, naming what differs; a torn last line is removed
-    (``ilqg_rs.runlog.RunLogRepaired`` warning); the log is locked while the run writes it.
+    (``ilqg_rs.runlog.RunLogRepaired`` warning); the log is locked from before the first
+    ``env.reset()`` until the run ends, so a second run on it moves nothing.
 
     Args:
         env: the environment (an ``ilqg_rs.Environment``).
         learner: an ``ilqg_rs.Learner`` whose ``x0`` is the environment's start state (within
             ``start_tolerance``).
         callback: called with each iteration's row.
-        log: a run log to write, or to resume from.
+        log: a run log to write, or to resume from (a path, or an ``ilqg_rs.runlog.RunLog``
+            opened to write, whose lock the caller holds and releases).
 
     Raises:
         TypeError: ``env`` lacks a part of the environment protocol.
@@ -155,13 +157,16 @@ def learn(
     v, alpha = cost_settings(learner, v, alpha)
     _check_task_needs(env, learner)
     settings = _settings(learner, v, alpha)
-    # The run log must be free and hold nothing but this run before anything moves.
-    check_log(log, env, learner, settings)
-    start = _start_state(env, learner, start_tolerance)
-    initial_distance = float(env.distance(start))
-    # A new run log, or the rows, rollouts and learner state of the run it holds (locked
-    # against other writers until the loop ends).
-    recorder = Recorder(env, learner, log, settings, initial_distance)
+    # The run log is locked (until the loop ends) and must hold nothing but this run before
+    # anything moves; a run it holds gives its rows, rollouts and learner state.
+    recorder = Recorder(env, learner, log, settings)
+    try:
+        start = _start_state(env, learner, start_tolerance)
+        initial_distance = float(env.distance(start))
+        recorder.begin(initial_distance)
+    except BaseException:
+        recorder.close()
+        raise
     at_start = _staying_at_start(env, learner, start, initial_distance)
     run = _Run(env, learner, recorder, v, alpha, tolerance, at_start, start_tolerance, confirmation)
 

@@ -459,18 +459,21 @@ def check_log(
 class Recorder:
     """Runs the rollouts of ``learn`` and, with a run log, writes and replays them.
 
-    Without a log it only runs rollouts. With one, it locks the log, restores the learner and
-    the finished rows on creation, hands back logged rollouts instead of running them again,
-    and appends each new rollout as it ends (one at a time on an environment without a batched
-    ``rollouts``, so a crash loses at most the rollout in progress). Use it as a context
-    manager (or call :meth:`close`): the lock is held until then.
+    Without a log it only runs rollouts. With one, it locks the log and checks it on creation
+    (before anything moves: ``learn`` makes it before the first ``reset``), restores the learner
+    and the finished rows, hands back logged rollouts instead of running them again, and appends
+    each new rollout as it ends (one at a time on an environment without a batched
+    ``rollouts``, so a crash loses at most the rollout in progress). :meth:`begin` writes a new
+    log's ``start`` record. Use it as a context manager (or call :meth:`close`): the lock is
+    held until then.
 
     Args:
         env: the environment the rollouts run in.
         learner: the learner of the run; resuming sets its state to the last logged one.
-        path: the run log, or None for no log.
-        settings, initial_distance: written to a new log's ``start`` record, with the
-            environment's identity; compared with a logged run's.
+        path: the run log, or None for no log; or a :class:`RunLog` opened to write (its lock
+            held by the caller, who closes it: the command line holds it for the whole session).
+        settings: written to a new log's ``start`` record, with the environment's identity;
+            compared with a logged run's.
 
     Raises:
         ValueError: ``path`` is not a run log, or holds another run.
@@ -481,9 +484,8 @@ class Recorder:
         self,
         env: Environment,
         learner: _core.Learner,
-        path: str | os.PathLike[str] | None,
+        path: str | os.PathLike[str] | RunLog | None,
         settings: dict[str, Any],
-        initial_distance: float,
     ):
         self.env, self.learner = env, learner
         #: The rows of the iterations completed in the log (empty for a new run).
@@ -494,33 +496,46 @@ class Recorder:
         self.logged_motion: dict[tuple[int, str, int], float] = {}
         self.motion_credit = 0.0
         self.told_states: dict[int, tuple[dict[str, Any], dict[str, Any]]] = {}
+        self._settings = settings
+        self._owned = not isinstance(path, RunLog)
         if path is None:
             return
-        log = RunLog(path, write=True)
+        if isinstance(path, RunLog):
+            if path._handle is None:
+                raise ValueError(f"log: {path.path!r} is open to read only; a run needs RunLog(path, write=True)")
+            log = path
+        else:
+            log = RunLog(path, write=True)
         try:
-            identity = environment_identity(env)
             if log.records:
-                log.check(identity, settings, learner.__getstate__()["config"])
+                log.check(environment_identity(env), settings, learner.__getstate__()["config"])
                 self._resume(log)
-            else:
-                log.append(
-                    {
-                        "kind": "start",
-                        "version": FORMAT_VERSION,
-                        "identity": identity,
-                        "settings": settings,
-                        "initial_distance": initial_distance,
-                        "learner": learner.__getstate__(),
-                    }
-                )
         except BaseException:
-            log.close()
+            if self._owned:
+                log.close()
             raise
         self.log = log
 
+    def begin(self, initial_distance: float) -> None:
+        """Writes the ``start`` record of a new log (the environment's identity, the settings,
+        ``initial_distance`` and the learner's initial state); nothing for a resumed run or
+        without a log."""
+        if self.log is None or self.log.records:
+            return
+        self.log.append(
+            {
+                "kind": "start",
+                "version": FORMAT_VERSION,
+                "identity": environment_identity(self.env),
+                "settings": self._settings,
+                "initial_distance": initial_distance,
+                "learner": self.learner.__getstate__(),
+            }
+        )
+
     def close(self) -> None:
-        """Releases the run log's lock. Idempotent."""
-        if self.log is not None:
+        """Releases the run log's lock (of a log it opened). Idempotent."""
+        if self.log is not None and self._owned:
             self.log.close()
 
     def __enter__(self) -> Recorder:
