@@ -25,9 +25,10 @@ degrees, else :class:`ArmStartMismatch` is raised and nothing moves. Every link 
 ``nak``) closes the socket and raises a typed :class:`ArmError` whose message says what to do;
 no call blocks longer than its timeout. Every command is sent once: a lost or late reply is
 never answered by sending the command again; during a move the client then asks where the arm
-is (``getJointsPositions``, until it stands still) and says so in the error. The server serves one connection per application
-start, so the client never reconnects on its own: after a failure the operator restarts the
-application on the pendant, and a run with a log resumes from it.
+is (``getJointsPositions``, until it stands still) and says so in the error. The server serves
+one connection per application start, so the client never reconnects on its own: after a
+failure the operator restarts the application on the pendant, and a run with a log resumes
+from it.
 """
 
 from __future__ import annotations
