@@ -138,10 +138,8 @@ def in_process(port, log, *extra):
     """``main`` in this process (for failures injected into ``learn``)."""
     from ilqg_rs.cli import main
 
-    return main(
-        ["arm", "--host", "127.0.0.1", "--port", str(port), "--target", *TARGET, "--log", str(log)]
-        + ["--reply-timeout", "2", "--connect-timeout", "1", *QUICK, "--yes", *extra]
-    )
+    arguments = ["arm", "--host", "127.0.0.1", "--port", str(port), "--target", *TARGET, "--log", str(log)]
+    return main([*arguments, "--reply-timeout", "2", "--connect-timeout", "1", *QUICK, "--yes", *extra])
 
 
 @pytest.mark.parametrize(
