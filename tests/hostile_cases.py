@@ -960,6 +960,61 @@ def cases(site: Site) -> Iterator[tuple[Kind, Any]]:
             yield kind, value
 
 
+# ------------------------------------------------------------------ corrupted files
+
+#: What a file corruption may give: the file read as a valid object, or a ValueError naming it.
+FILE_OUTCOMES = ("read", "ValueError naming the file")
+
+
+def corrupted(data: bytes) -> Iterator[tuple[str, bytes]]:
+    """Corruptions of the file ``data`` (a JSON document or JSON lines), each with its kind:
+    truncations, bytes flipped, digits changed, non-UTF-8 bytes, non-finite and huge numbers,
+    numbers turned into strings, deep nesting, keys dropped, an empty or binary file."""
+    text = data.decode("utf-8")
+    yield "empty file", b""
+    yield "binary", bytes(range(256))
+    yield "a BOM and garbage", b"\xef\xbb\xbf\x00\x01"
+    yield "not UTF-8 inside", data[: len(data) // 2] + b"\xff\xfe" + data[len(data) // 2 :]
+    for fraction in (0.1, 0.25, 0.5, 0.75, 0.9, 0.99):
+        yield f"truncated at {fraction:g}", data[: int(len(data) * fraction)]
+    digits = [i for i, c in enumerate(text) if c.isdigit()]
+    for k in range(0, len(digits), max(1, len(digits) // 12))[:12]:
+        i = digits[k]
+        yield f"digit {k} changed", (text[:i] + str((int(text[i]) + 1) % 10) + text[i + 1 :]).encode()
+    for k, position in enumerate(range(0, len(data), max(1, len(data) // 10))[:10]):
+        flipped = bytearray(data)
+        flipped[position] ^= 0x20
+        yield f"byte {k} flipped", bytes(flipped)
+    numbers = list(re.finditer(r"(?<![\w.])-?\d+\.\d+(?:[eE][-+]?\d+)?", text))
+    for replacement in ("NaN", "Infinity", "-Infinity", "1e300", "1e999", "-5.0", '"1.0"', "null", "true", "[]"):
+        for which in (0, len(numbers) // 2, len(numbers) - 1):
+            if numbers:
+                found = numbers[which]
+                changed = text[: found.start()] + replacement + text[found.end() :]
+                yield f"number {which} -> {replacement}", changed.encode()
+    yield "nested 100000 deep", ("[" * 100000 + "]" * 100000).encode()
+    yield "a nested value 100000 deep", text.replace("{", '{"deep": ' + "[" * 100000 + "]" * 100000 + ", ", 1).encode()
+    for key in sorted(set(re.findall(r'"(\w+)":', text)))[:12]:
+        yield f"key {key!r} renamed", text.replace(f'"{key}":', f'"{key}_":', 1).encode()
+
+
+def file_outcome(read: Callable[[str], Any], path: str, data: bytes) -> str:
+    """Writes ``data`` to ``path`` and reads it: ``"read"``, or ``"ValueError naming the
+    file"``; anything else (another exception, a ValueError that does not name the file) is an
+    ``AssertionError``."""
+    with open(path, "wb") as handle:
+        handle.write(data)
+    try:
+        read(path)
+    except ValueError as error:
+        if repr(path) not in str(error) and path not in str(error):
+            raise AssertionError(f"a ValueError that does not name the file: {error}") from error
+        return FILE_OUTCOMES[1]
+    except Exception as error:
+        raise AssertionError(f"{type(error).__name__} reading a corrupted file: {error}") from error
+    return FILE_OUTCOMES[0]
+
+
 def tally() -> tuple[Counter[tuple[str, str]], Counter[str]]:
     """Every case of the catalogue: counts per (family, outcome) and cases per family."""
     outcomes: Counter[tuple[str, str]] = Counter()

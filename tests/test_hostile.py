@@ -16,6 +16,7 @@ import math
 import pickle
 import threading
 import warnings
+from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -679,3 +680,48 @@ def test_random_corruptions_of_a_state_are_value_errors_or_working_learners(stat
 def test_a_saved_state_is_strict_json(states):
     for state in states.values():
         assert json.loads(json.dumps(state, allow_nan=False)) == state
+
+
+# ------------------------------------------------------------------ corrupted files
+
+
+@pytest.fixture(scope="module")
+def saved_files(tmp_path_factory):
+    """A run log and the history of its run, as written."""
+    directory = tmp_path_factory.mktemp("files")
+    from ilqg_rs.envs import IiwaPositioning
+
+    env = IiwaPositioning.situation("S")
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=5)
+    history = ilqg_rs.learn(env, learner, progress=False, log=directory / "run.jsonl", max_iterations=2)
+    history.save(directory / "history.json")
+    return {name: (directory / name).read_bytes() for name in ("run.jsonl", "history.json")}
+
+
+def test_corrupted_histories_are_read_or_value_errors_naming_the_file(saved_files, tmp_path):
+    path = str(tmp_path / "history.json")
+    outcomes = Counter()
+    for kind, data in H.corrupted(saved_files["history.json"]):
+        try:
+            outcomes[H.file_outcome(ilqg_rs.History.load, path, data)] += 1
+        except AssertionError as error:
+            raise AssertionError(f"{kind}: {error}") from None
+    # Some corruptions stay valid histories (a digit of a setting, a letter of a message).
+    assert outcomes[H.FILE_OUTCOMES[1]] > 0 and outcomes[H.FILE_OUTCOMES[0]] > 0, outcomes
+
+
+def test_corrupted_run_logs_are_value_errors_naming_the_file_before_anything_moves(saved_files, tmp_path):
+    from ilqg_rs.runlog import RunLog
+
+    path = str(tmp_path / "run.jsonl")
+    outcomes = Counter()
+    for kind, data in H.corrupted(saved_files["run.jsonl"]):
+        try:
+            outcome = H.file_outcome(RunLog, path, data)
+        except AssertionError as error:
+            raise AssertionError(f"{kind}: {error}") from None
+        outcomes[outcome] += 1
+        if outcome == H.FILE_OUTCOMES[0]:
+            # Read: only a cut inside the last line (a torn line, ignored) or an empty file
+            assert kind.startswith(("truncated", "empty")) or RunLog(path).torn, kind
+    assert outcomes[H.FILE_OUTCOMES[1]] > 0, outcomes

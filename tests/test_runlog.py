@@ -4,7 +4,9 @@ that wrote it, survives a torn last line, is locked against a second writer and 
 record by record."""
 
 import json
+import math
 import os
+import re
 import tempfile
 import warnings
 
@@ -16,7 +18,7 @@ from hypothesis import strategies as st
 import ilqg_rs
 from ilqg_rs.arm import ArmConnectionError, ArmStartMismatch, FakeKstServer, KstArm
 from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning
-from ilqg_rs.runlog import RunLog, RunLogLocked, RunLogRepaired, environment_identity
+from ilqg_rs.runlog import RunLog, RunLogLocked, RunLogRepaired, _seal, environment_identity
 from lock_holder import lock_held_by_another_process
 
 
@@ -342,7 +344,13 @@ def _replace(lines, kind, change, last=False):
     """``lines`` with the first (last) record of ``kind`` changed, and that line's number."""
     i, record = _find(lines, kind, last)
     changed = change(record)
-    return [*lines[:i], changed if isinstance(changed, str) else json.dumps(changed), *lines[i + 1 :]], i + 1
+    return [*lines[:i], changed if isinstance(changed, str) else resealed(changed), *lines[i + 1 :]], i + 1
+
+
+def resealed(record):
+    """The line of an edited record with its checksum made again (the semantic checks then
+    decide, not the checksum)."""
+    return _seal(json.dumps({key: value for key, value in record.items() if key != "crc32"}))
 
 
 def _without_first_rollout(lines):
@@ -395,6 +403,67 @@ def test_a_record_of_the_wrong_shape_is_not_a_run_log_naming_the_line(tmp_path, 
     assert "not an ilqg_rs run log record" in message or "not a run log record" in message or "learner state" in message
     if case == "format 1":
         assert "older ilqg_rs" in message
+
+
+def _last_rollout_with(lines, **fields):
+    i, record = _find(lines, "rollout", last=True)
+    return [*lines[:i], resealed({**record, **fields}), *lines[i + 1 :]], i + 1
+
+
+def _distances(values):
+    return {"__array__": values, "shape": [len(values)]}
+
+
+def _flip_a_digit(lines, index):
+    """A digit of line ``index`` changed, its checksum left as it was (a damaged file)."""
+    line = lines[index]
+    at = max(i for i, c in enumerate(line[: line.index('"crc32"')]) if c.isdigit() and c != "9")
+    return [*lines[:index], line[:at] + str(int(line[at]) + 1) + line[at + 1 :], *lines[index + 1 :]], index + 1
+
+
+DAMAGED = {
+    "NaN in the last rollout's distances": lambda lines: _last_rollout_with(lines, distances=_distances([0, math.nan])),
+    "Inf in the last rollout's distances": lambda lines: _last_rollout_with(lines, distances=_distances([0, math.inf])),
+    "1e300 in the last rollout's distances": lambda lines: _last_rollout_with(lines, distances=_distances([0, 1e300])),
+    "a negative distance in the last rollout": lambda lines: _last_rollout_with(
+        lines, distances=_distances([0.0, -1.0])
+    ),
+    "1e300 in the last rollout's states": lambda lines: _last_rollout_with(
+        lines, states={"__array__": [[1e300] * 3, [0.0] * 3], "shape": [2, 3]}
+    ),
+    "a negative distance in the last row": lambda lines: _replace(
+        lines, "update", lambda r: _edit(r, row={**r["row"], "distance": -1.0}), last=True
+    ),
+    "NaN in the last row": lambda lines: _replace(
+        lines, "update", lambda r: _edit(r, row={**r["row"], "distance": math.nan}), last=True
+    ),
+    "a row's total rollouts going back": lambda lines: _replace(
+        lines, "update", lambda r: _edit(r, row={**r["row"], "total_rollouts": -1}), last=True
+    ),
+    "a flipped digit in the last record": lambda lines: _flip_a_digit(lines, len(lines) - 1),
+    "a flipped digit in the first record": lambda lines: _flip_a_digit(lines, 0),
+    "a flipped digit in a learner state": lambda lines: _flip_a_digit(lines, _find(lines, "update")[0]),
+    "JSON nested 100000 deep": lambda lines: (
+        [*lines[:3], _seal('{"kind": "rollout", "x": ' + "[" * 100000 + "]" * 100000 + "}"), *lines[3:]],
+        4,
+    ),
+    "a line without its checksum": lambda lines: (
+        [*lines[:2], json.dumps({k: v for k, v in json.loads(lines[2]).items() if k != "crc32"}), *lines[2:3]],
+        3,
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGED))
+def test_every_record_is_checked_before_anything_moves(tmp_path, case):
+    path = tmp_path / "run.jsonl"
+    ilqg_rs.learn(Flaky(10**9), learner("task"), progress=False, log=path)  # states of n = 3, T = 1
+    lines, number = DAMAGED[case](path.read_text().splitlines())
+    path.write_text("\n".join(lines) + "\n")
+    env = Flaky(10**9)
+    with pytest.raises(ValueError, match=rf"log: '{re.escape(str(path))}' line {number}\b"):
+        ilqg_rs.learn(env, learner("task"), progress=False, log=path)
+    assert env.resets == 0 and env.moves == 0
 
 
 def test_a_line_that_is_not_json_is_named(tmp_path, real_log):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from typing import Any
 
@@ -12,6 +13,45 @@ import numpy as np
 from ilqg_rs._json import json_default
 
 __all__ = ["History"]
+
+#: The largest magnitude of a number in a history (larger ones are not distances or times).
+_BOUND = 1e150
+
+
+class _NotAHistory(ValueError):
+    """Internal: what makes a document not a history."""
+
+
+def _expect(condition: bool, reason: str) -> None:
+    if not condition:
+        raise _NotAHistory(reason)
+
+
+def _no_constant(name: str) -> Any:
+    """``json.loads``' hook for NaN and Infinity, which ``save`` never writes (it writes null)."""
+    raise _NotAHistory(f"it holds {name}, which History.save never writes")
+
+
+def _bounded_float(text: str) -> float:
+    """``json.loads``' hook for numbers with a fraction or exponent: finite, within +-1e150."""
+    value = float(text)
+    if not (math.isfinite(value) and abs(value) <= _BOUND):
+        raise _NotAHistory(f"it holds the number {text}, beyond +-{_BOUND:g}")
+    return value
+
+
+def _integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _real(value: Any) -> bool:
+    """A finite number within +-1e150 (not a bool)."""
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and abs(value) <= _BOUND
+    )
 
 
 @dataclasses.dataclass
@@ -120,16 +160,71 @@ class History:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> History:
-        """Reads a history written by ``save`` as JSON."""
-        with open(path, encoding="utf-8") as handle:
-            document = json.load(handle)
-        summary = document["summary"]
+        """Reads a history written by ``save`` as JSON.
+
+        Raises:
+            ValueError: the file is not such a history (not UTF-8 JSON, nested too deeply, a
+                field missing or of the wrong type, a number that is not finite or out of
+                range, rows out of order), naming the file and what is wrong.
+            OSError: the file cannot be read.
+        """
+        name = os.fspath(path)
+        with open(name, "rb") as handle:
+            data = handle.read()
+        try:
+            document = json.loads(data.decode("utf-8"), parse_constant=_no_constant, parse_float=_bounded_float)
+        except _NotAHistory as exc:
+            raise ValueError(f"history: {name!r} is not a history written by History.save: {exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"history: {name!r} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"history: {name!r} is not JSON (line {exc.lineno}: {exc.msg})") from None
+        except RecursionError:
+            raise ValueError(f"history: {name!r} is not a history (JSON nested too deeply)") from None
+        try:
+            return cls._from_document(document)
+        except _NotAHistory as exc:
+            raise ValueError(f"history: {name!r} is not a history written by History.save: {exc}") from None
+
+    @classmethod
+    def _from_document(cls, document: Any) -> History:
+        _expect(isinstance(document, dict), "the document is not a JSON object")
+        summary: Any = document.get("summary")
+        settings: Any = document.get("settings")
+        rows: Any = document.get("rows")
+        _expect(isinstance(summary, dict), "'summary' is not an object")
+        _expect(isinstance(settings, dict), "'settings' is not an object")
+        _expect(isinstance(rows, list), "'rows' is not a list")
+        converged: Any = summary.get("converged")
+        _expect(isinstance(converged, bool), "'summary.converged' is not true or false")
+        tolerance: Any = summary.get("tolerance")
+        initial: Any = summary.get("initial_distance")
+        _expect(_real(tolerance) and tolerance > 0, "'summary.tolerance' is not a positive number")
+        _expect(_real(initial) and initial >= 0, "'summary.initial_distance' is not a number >= 0")
+        total = 0
+        for number, row in enumerate(rows, start=1):
+            where = f"row {number}"
+            _expect(isinstance(row, dict), f"{where} is not an object")
+            _expect(
+                row.get("iteration") == number and _integer(row.get("iteration")),
+                f"{where}: 'iteration' is not {number}",
+            )
+            rollouts: Any = row.get("total_rollouts")
+            _expect(_integer(rollouts) and rollouts >= total, f"{where}: 'total_rollouts' is not an integer >= {total}")
+            total = rollouts
+            distance: Any = row.get("distance")
+            _expect(_real(distance) and distance >= 0, f"{where}: 'distance' is not a number >= 0")
+            seconds: Any = row.get("total_motion_time")
+            _expect(
+                seconds is None or (_real(seconds) and seconds >= 0),
+                f"{where}: 'total_motion_time' is not None or a number >= 0",
+            )
         return cls(
-            rows=document["rows"],
-            converged=summary["converged"],
-            tolerance=summary["tolerance"],
-            initial_distance=summary["initial_distance"],
-            settings=document["settings"],
+            rows=rows,
+            converged=converged,
+            tolerance=float(tolerance),
+            initial_distance=float(initial),
+            settings=settings,
         )
 
     def __repr__(self) -> str:

@@ -38,11 +38,13 @@ same log fails at once with :class:`RunLogLocked`.
 
 from __future__ import annotations
 
+import copy
 import json
-import math
 import numbers
 import os
+import re
 import warnings
+import zlib
 from typing import Any, cast
 
 import numpy as np
@@ -73,6 +75,11 @@ _PHASES = ("batch", "candidate", "secant", "evaluation", "confirmation")
 _KINDS = ("start", "rollout", "told", "update", "arm")
 #: How many differences a refusal lists.
 _SHOWN_DIFFERENCES = 8
+#: The largest magnitude a logged number may have: what the learner accepts (its fits square
+#: the data, and the squares of larger numbers overflow float64).
+_BOUND = 1e150
+#: A record's checksum, the last member of its line: CRC-32 of the line without it.
+_SEAL = re.compile(rb', "crc32": "([0-9a-f]{8})"\}$')
 
 
 class RunLogLocked(RuntimeError):
@@ -151,12 +158,37 @@ def _require(condition: bool, reason: str) -> None:
         raise _NotARecord(reason)
 
 
-def _array(record: dict[str, Any], name: str, shape: tuple[int | None, ...]) -> None:
+def _number(value: Any, low: float = -_BOUND, high: float = _BOUND) -> bool:
+    """A real number (not a bool) in ``[low, high]`` (so finite)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and low <= float(value) <= high
+
+
+def _array(record: dict[str, Any], name: str, shape: tuple[int | None, ...], low: float = -_BOUND) -> None:
     value: Any = record.get(name)
     _require(isinstance(value, np.ndarray), f"'{name}' is not an array")
     ok = value.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, value.shape, strict=False))
     expected = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
     _require(ok, f"'{name}' has shape {value.shape}, expected {expected}")
+    _require(bool(np.all(np.isfinite(value))), f"'{name}' holds NaN or Inf")
+    _require(
+        bool(np.all((value >= low) & (value <= _BOUND))),
+        f"'{name}' holds a number outside [{low:g}, {_BOUND:g}]",
+    )
+
+
+def _seal(body: str) -> str:
+    """The record's JSON text ``body`` with its checksum as its last member."""
+    return f'{body[:-1]}, "crc32": "{zlib.crc32(body.encode("utf-8")):08x}"}}'
+
+
+def _unseal(raw: bytes) -> tuple[bytes, bool | None]:
+    """A line's record text without its checksum, and whether the checksum holds (None: the
+    line has none)."""
+    found = _SEAL.search(raw)
+    if found is None:
+        return raw, None
+    body = raw[: found.start()] + b"}"
+    return body, zlib.crc32(body) == int(found.group(1), 16)
 
 
 class _Checker:
@@ -168,6 +200,7 @@ class _Checker:
         self.seen: set[tuple[int, str, int]] = set()
         self.told: set[int] = set()
         self.horizon = self.n = self.m = self.n_samples = 0
+        self.total_rollouts = 0
 
     def check(self, record: Any) -> None:
         _require(isinstance(record, dict), "not a JSON object")
@@ -202,11 +235,19 @@ class _Checker:
             row = record.get("row")
             _require(isinstance(row, dict), "'row' is not an object")
             _require(row.get("iteration") == iteration, "the row's iteration differs from the record's")
-            _require(_is_int(row.get("total_rollouts")), "the row's 'total_rollouts' is not an integer")
-            distance = row.get("distance")
-            _require(isinstance(distance, numbers.Real) and not isinstance(distance, bool), "the row's 'distance'")
+            total = row.get("total_rollouts")
+            _require(_is_int(total), "the row's 'total_rollouts' is not an integer")
+            _require(
+                total >= self.total_rollouts,
+                f"the row's 'total_rollouts' {total} is below the previous row's {self.total_rollouts}",
+            )
+            _require(_number(row.get("distance"), 0.0), "the row's 'distance' is not a number in [0, 1e+150]")
+            for name in ("motion_time", "total_motion_time"):
+                seconds = row.get(name)
+                _require(seconds is None or _number(seconds, 0.0), f"the row's {name!r} is not a number >= 0")
             _require(isinstance(record.get("learner"), dict), "'learner' is not an object")
             self.completed += 1
+            self.total_rollouts = total
 
     def _start(self, record: dict[str, Any]) -> None:
         version = record.get("version")
@@ -218,17 +259,16 @@ class _Checker:
         _require(version == FORMAT_VERSION, f"format {version!r}, expected {FORMAT_VERSION}")
         for name in ("identity", "settings", "learner"):
             _require(isinstance(record.get(name), dict), f"'{name}' is not an object")
-        distance = record.get("initial_distance")
-        _require(
-            isinstance(distance, numbers.Real) and not isinstance(distance, bool) and math.isfinite(distance),
-            "'initial_distance' is not a finite number",
-        )
+        _require(_number(record.get("initial_distance"), 0.0), "'initial_distance' is not a number in [0, 1e+150]")
         config = record["learner"].get("config")
         _require(isinstance(config, dict), "the learner state has no 'config'")
         horizon, x0, u0, n_samples = (cast(Any, config.get(k)) for k in ("horizon", "x0", "u0", "n_samples"))
         _require(_is_int(horizon) and horizon >= 1, "the learner's horizon")
         _require(_is_int(n_samples) and n_samples >= 1, "the learner's n_samples")
-        _require(isinstance(x0, list) and isinstance(u0, list), "the learner's x0 and u0")
+        _require(
+            isinstance(x0, list) and isinstance(u0, list) and all(_number(v) for v in [*x0, *u0]),
+            "the learner's x0 and u0 are not lists of numbers",
+        )
         self.start = record
         self.horizon, self.n, self.m, self.n_samples = horizon, len(x0), len(u0), n_samples
 
@@ -245,14 +285,11 @@ class _Checker:
         T = self.horizon
         _array(record, "states", (T + 1, self.n))
         _array(record, "actions", (T, self.m))
-        _array(record, "distances", (T + 1,))
+        _array(record, "distances", (T + 1,), low=0.0)
         if record.get("tool_points") is not None:
             _array(record, "tool_points", (T + 1, None, 3))
         seconds = record.get("motion_time")
-        _require(
-            seconds is None or (isinstance(seconds, float | int) and math.isfinite(seconds) and seconds >= 0),
-            "'motion_time' is not a number of seconds >= 0",
-        )
+        _require(seconds is None or _number(seconds, 0.0), "'motion_time' is not a number of seconds >= 0")
         self.seen.add(key)
 
 
@@ -278,6 +315,8 @@ class RunLog:
         self.line_numbers: list[int] = []
         #: Bytes of a torn last line (ignored; removed when opened to write).
         self.torn = 0
+        #: Whether the records carry checksums (all of a log's records do, or none).
+        self.sealed = True
         self._handle: Any = None
         if write:
             handle = open(self.path, "a+b")  # noqa: SIM115 (held open, with the lock, until close())
@@ -315,28 +354,46 @@ class RunLog:
         lines = data.split(b"\n")
         checker = _Checker()
         good = 0
+        self.sealed = True  # a new log's records carry checksums
         for number, raw in enumerate(lines, start=1):
             last = number == len(lines)  # after the final newline: empty, or a torn fragment
             if raw.strip():
+                where = f"log: {self.path!r} line {number}"
+                body, intact = _unseal(raw.rstrip(b"\r"))
+                if intact is False:
+                    if last:
+                        return good  # the last line was being written when the run stopped
+                    raise ValueError(
+                        f"{where} does not match its checksum: the file was changed or damaged after it was "
+                        "written, and cannot be resumed (restore it, or use another log)"
+                    )
                 try:
-                    record = from_json(json.loads(raw.decode("utf-8")))
+                    record = from_json(json.loads(body.decode("utf-8")))
+                except RecursionError:
+                    raise ValueError(f"{where} is not a run log record (JSON nested too deeply)") from None
                 except (ValueError, TypeError, KeyError) as exc:
                     if last:
                         return good  # the last line was being written when the run stopped
                     if isinstance(exc, json.JSONDecodeError | UnicodeDecodeError):
-                        raise ValueError(f"log: {self.path!r} line {number} is not JSON") from None
-                    raise ValueError(
-                        f"log: {self.path!r} line {number} is not a run log record (an array does not decode)"
-                    ) from None
+                        raise ValueError(f"{where} is not JSON") from None
+                    raise ValueError(f"{where} is not a run log record (an array does not decode: {exc})") from None
                 try:
                     checker.check(record)
                 except _NotARecord as exc:
                     if last and not isinstance(record, dict):
                         return good
                     raise ValueError(
-                        f"log: {self.path!r} line {number} is not an ilqg_rs run log record "
-                        f"(format {FORMAT_VERSION}): {exc}"
+                        f"{where} is not an ilqg_rs run log record (format {FORMAT_VERSION}): {exc}"
                     ) from None
+                if not self.records:
+                    self.sealed = intact is True  # logs written before checksums have none
+                elif self.sealed != (intact is True):
+                    if last:
+                        return good
+                    raise ValueError(
+                        f"{where} {'has no' if self.sealed else 'has a'} checksum, unlike the log's first record: "
+                        "the file was changed after it was written"
+                    )
                 self.records.append(record)
                 self.line_numbers.append(number)
             good += len(raw) + (0 if last else 1)
@@ -380,6 +437,8 @@ class RunLog:
         if self._handle is None:
             raise RuntimeError(f"log: {self.path!r} is open to read only (RunLog(path, write=True) writes)")
         line = json.dumps(to_json(record), default=json_default)
+        if self.sealed or not self.records:
+            line = _seal(line)
         self._handle.write(line.encode("utf-8") + b"\n")
         self._handle.flush()
         os.fsync(self._handle.fileno())
@@ -549,6 +608,7 @@ class Recorder:
         learner's last state from ``log``."""
         start = log.records[0]
         state, state_line = start["learner"], log.line_numbers[0]
+        told_line = state_line
         for record, number in zip(log.records[1:], log.line_numbers[1:], strict=True):
             kind = record["kind"]
             if kind == "update":
@@ -558,6 +618,7 @@ class Recorder:
                 self.told_states.clear()
             elif kind == "told":
                 self.told_states[record["iteration"]] = (record["learner"], record["update"])
+                told_line = number
             elif kind == "rollout":
                 key = (record["iteration"], record["phase"], record["index"])
                 self.logged_motion[key] = record.get("motion_time") or 0.0
@@ -571,6 +632,11 @@ class Recorder:
             self.learner.__setstate__(state)
         except (ValueError, TypeError, KeyError) as exc:
             raise ValueError(f"log: {log.path!r} line {state_line}: not a learner state: {exc}") from None
+        for told_state, _ in self.told_states.values():  # taken later, during the run: checked now
+            try:
+                copy.deepcopy(self.learner).__setstate__(told_state)
+            except (ValueError, TypeError, KeyError) as exc:
+                raise ValueError(f"log: {log.path!r} line {told_line}: not a learner state: {exc}") from None
 
     def run(
         self, controller: _core.LinearGaussian, noise: np.ndarray, iteration: int, phase: str, first: int = 0
