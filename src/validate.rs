@@ -43,6 +43,26 @@ pub(crate) fn check_finite(name: &str, values: &[f64]) -> Result<()> {
     }
 }
 
+/// The largest magnitude a learner accepts in measured data: the fits sum squares and
+/// products of the data, and the square of a larger number (above about 1.3e154) overflows
+/// float64; 1e150 leaves room for sums over 10^8 terms.
+pub(crate) const MAX_DATA_MAGNITUDE: f64 = 1e150;
+
+/// `Invalid` naming `name` when a value's magnitude exceeds [`MAX_DATA_MAGNITUDE`].
+pub(crate) fn check_magnitude(name: &str, values: &[f64]) -> Result<()> {
+    match values.iter().find(|v| v.abs() > MAX_DATA_MAGNITUDE) {
+        None => Ok(()),
+        Some(v) => Err(crate::error::invalid(
+            name,
+            format!(
+                "a value of magnitude {:.3e}, beyond {MAX_DATA_MAGNITUDE:e}: the fits square the data, and its \
+                 square overflows float64 (refused; nothing was changed)",
+                v.abs()
+            ),
+        )),
+    }
+}
+
 fn label(name: &str, step: Option<usize>) -> String {
     match step {
         Some(t) => format!("{name}[{t}]"),

@@ -3,12 +3,14 @@ weights and batch sizes, bad settings, persistence, and runs on the iiwa."""
 
 from __future__ import annotations
 
+import json
 import pickle
 
 import numpy as np
 import pytest
 
 import ilqg_rs
+from ilqg_rs._json import to_json
 from ilqg_rs.envs import IiwaPositioning, MeasurementNoise
 
 
@@ -337,3 +339,53 @@ def test_a_state_written_before_sample_reuse_loads_with_reuse_off():
     old = ilqg_rs.Learner.__new__(ilqg_rs.Learner, env.x0)
     old.__setstate__(state)
     assert old.reuse == 0.0 and (old.reuse_width, old.min_samples) == (3.0, 3)
+
+
+def _state_json(learner):
+    return json.dumps(to_json(learner.__getstate__()), sort_keys=True)
+
+
+@pytest.mark.parametrize("name", ["states", "actions", "costs", "tool_points"])
+@pytest.mark.parametrize("magnitude", [1e151, 1e154, 1e300])
+def test_huge_observations_are_refused_and_leave_the_learner_as_it_was(name, magnitude):
+    """Data whose squares overflow float64 would break every later fit: refused, naming the
+    argument, and the learner's state is the same afterwards (its JSON too)."""
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    start = env.rollouts(learner.controller, np.zeros((1, 1, 7)))
+    arrays = dict(
+        states=start.states,
+        actions=start.actions,
+        costs=ilqg_rs.distance_cost(start.distances),
+        tool_points=start.tool_points,
+    )
+    before = _state_json(learner)
+    huge = arrays[name].copy()
+    huge.flat[-1] = magnitude
+    with pytest.raises(ValueError, match=rf"^{name}: a value of magnitude .* beyond 1e150"):
+        learner.observe(**{**arrays, name: huge})
+    assert _state_json(learner) == before
+    # ... and the learner goes on: a batch is told as before
+    batch = env.rollouts(learner.controller, learner.sample_noise())
+    update = learner.tell(batch.states, batch.actions, ilqg_rs.distance_cost(batch.distances), batch.tool_points)
+    assert np.isfinite(update.kl)
+
+
+@pytest.mark.parametrize("name", ["states", "actions", "tool_points"])
+def test_a_huge_batch_is_refused_by_tell_and_leaves_the_learner_as_it_was(name):
+    env = IiwaPositioning.situation("S", n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    batch = env.rollouts(learner.controller, learner.sample_noise())
+    arrays = dict(
+        states=batch.states,
+        actions=batch.actions,
+        costs=ilqg_rs.distance_cost(batch.distances),
+        tool_points=batch.tool_points,
+    )
+    before = _state_json(learner)
+    huge = arrays[name].copy()
+    huge.flat[0] = -1e154
+    with pytest.raises(ValueError, match=rf"^{name}: a value of magnitude .* beyond 1e150"):
+        learner.tell(**{**arrays, name: huge})
+    assert _state_json(learner) == before
+    assert np.isfinite(learner.tell(**arrays).kl)

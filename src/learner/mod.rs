@@ -45,7 +45,7 @@ use crate::kl::expected_cost;
 use crate::lqr::KlTerms;
 use crate::model::LocalModel;
 use crate::regression::{fit, fit_task, CostModel, Fit, TaskData};
-use crate::validate::{check_finite, check_positive, check_result, check_size};
+use crate::validate::{check_finite, check_magnitude, check_positive, check_result, check_size};
 
 mod bounded;
 pub mod config;
@@ -278,7 +278,9 @@ impl Learner {
     ///
     /// # Errors
     /// `Protocol` when candidates await evaluation, `Shape`/`NonFinite` for a bad batch,
-    /// `TooFewSamples`, `NotPositiveDefinite`, `EtaSearch` from the fit and the eta search.
+    /// `Invalid` for states, actions or tool points beyond 1e150 in magnitude (their squares
+    /// overflow), `TooFewSamples`, `NotPositiveDefinite`, `EtaSearch` from the fit and the eta
+    /// search.
     pub fn tell(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Update> {
         if self.pending.is_some() {
             return Err(CoreError::Protocol {
@@ -288,6 +290,13 @@ impl Learner {
         self.check_sizes(batch)?;
         if self.config.cost_model == CostModel::Task && tool_points.is_none() {
             return Err(invalid("tool_points", "cost_model='task' needs the batch's tool points (N, T+1, P, 3)"));
+        }
+        // The costs have their own overflow checks (their sums); the data the fits square:
+        for (name, values) in [("states", batch.states), ("actions", batch.actions)] {
+            check_magnitude(name, values)?;
+        }
+        if let Some(points) = tool_points {
+            check_magnitude("tool_points", points)?;
         }
         let past_weights = self.reuse_weights();
         let needed = self.batch_size_for(&past_weights);
@@ -316,7 +325,9 @@ impl Learner {
     ///
     /// # Errors
     /// `Invalid` when sample reuse is off (`reuse = 0`: they would never be used) or the task
-    /// model's tool points are missing, `Shape` for sizes that are not the configuration's.
+    /// model's tool points are missing, `Shape` for sizes that are not the configuration's,
+    /// `Invalid` for values beyond 1e150 in magnitude (their squares in the fits overflow
+    /// float64). A refused call changes nothing.
     pub fn observe(&mut self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<()> {
         if self.config.reuse <= 0.0 {
             return Err(invalid(
@@ -325,6 +336,9 @@ impl Learner {
             ));
         }
         self.check_sizes(batch)?;
+        for (name, values) in [("states", batch.states), ("actions", batch.actions), ("costs", batch.costs)] {
+            check_magnitude(name, values)?;
+        }
         let points = match (self.config.task_model(), tool_points) {
             (Some(task), Some(points)) => {
                 let width = task.targets.len();
@@ -336,6 +350,7 @@ impl Learner {
                     ));
                 }
                 check_finite("tool_points", points)?;
+                check_magnitude("tool_points", points)?;
                 Some(points)
             }
             (Some(_), None) => {
@@ -1580,6 +1595,28 @@ mod tests {
         let (a, _) = run(StepRule::LineSearch, 3);
         let (b, _) = run(StepRule::LineSearch, 3);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn data_whose_squares_overflow_is_refused_and_changes_nothing() {
+        let mut cfg = config(StepRule::LineSearch);
+        cfg.reuse = 1.0;
+        let mut learner = Learner::new(cfg).unwrap();
+        let target = DVector::from_vec(vec![3.0, -2.0]);
+        let (s, a, c) = rollout_kinematic(&mut learner, &target, 20, true);
+        let before = learner.clone();
+        for (which, value) in [(0, 1e154), (1, -1e151), (2, 1e300)] {
+            let (mut s, mut a, mut c) = (s.clone(), a.clone(), c.clone());
+            [&mut s, &mut a, &mut c][which][3] = value;
+            let batch = Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap();
+            let name = ["states", "actions", "costs"][which];
+            assert!(matches!(learner.observe(&batch, None), Err(CoreError::Invalid { name: n, .. }) if n == name));
+            if which < 2 {
+                assert!(matches!(learner.tell(&batch, None), Err(CoreError::Invalid { name: n, .. }) if n == name));
+            }
+            assert_eq!(learner, before);
+        }
+        learner.tell(&Batch::new(20, 1, 2, 2, &s, &a, &c).unwrap(), None).unwrap();
     }
 
     #[test]
