@@ -658,3 +658,49 @@ def test_an_interrupted_save_leaves_the_previous_file(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["learner.json"]  # no temporary left
     second.save(path)
     assert ilqg_rs.Learner.load(path) == second
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("cov_ini", "a"),
+        ("epsilon", "a"),
+        ("step_rule", 1),
+        ("cost_model", 2.0),
+        ("ridge", [1.0]),
+        ("psd", "yes"),
+        ("margin", "0"),
+        ("line_search_factors", "ab"),
+        ("line_search_grow", "x"),
+        ("score", None),
+        ("v", "a"),
+        ("alpha", {}),
+        ("exploration_distance", "far"),
+        ("bound_margin", "a"),
+        ("envelope", 3),
+        ("reuse", "a"),
+        ("reuse_width", "a"),
+        ("noisy_measurements", 3),
+        ("secant", "y"),
+    ],
+)
+def test_a_wrong_type_in_the_constructor_names_the_argument(name, value):
+    with pytest.raises(TypeError, match=rf"^{name}: "):
+        ilqg_rs.Learner(np.zeros(3), **{name: value})
+
+
+def test_an_empty_u0_is_blamed_on_u0_and_an_empty_x0_on_x0():
+    with pytest.raises(ValueError, match=r"^u0: expected at least one action dimension"):
+        ilqg_rs.Learner(np.zeros(3), u0=np.zeros(0))
+    with pytest.raises(ValueError, match=r"^x0: expected at least one state dimension"):
+        ilqg_rs.Learner(np.zeros(0), u0=np.zeros(2))
+
+
+@pytest.mark.parametrize("name", ["states", "actions", "costs"])
+def test_the_array_whose_first_axis_disagrees_with_the_others_is_named(name):
+    learner = ilqg_rs.Learner(np.zeros(3), horizon=2, n_samples=4, seed=1)
+    arrays = dict(states=np.zeros((4, 3, 3)), actions=np.zeros((4, 2, 3)), costs=np.zeros((4, 3)))
+    arrays[name] = arrays[name][:3]
+    for call in (learner.tell, learner.observe):
+        with pytest.raises(ValueError, match=rf"^{name}: expected .* got \(3, "):
+            call(**arrays)

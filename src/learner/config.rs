@@ -335,8 +335,11 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         check_finite("x0", self.x0.as_slice())?;
         check_finite("u0", self.u0.as_slice())?;
-        if self.x0.is_empty() || self.u0.is_empty() {
-            return Err(invalid("x0", "expected at least one state and one action dimension"));
+        if self.x0.is_empty() {
+            return Err(invalid("x0", "expected at least one state dimension, got none"));
+        }
+        if self.u0.is_empty() {
+            return Err(invalid("u0", "expected at least one action dimension, got none"));
         }
         if self.horizon == 0 {
             return Err(invalid("horizon", "expected T >= 1"));

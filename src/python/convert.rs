@@ -212,7 +212,7 @@ impl OwnedBatch {
         };
         check_shape("states", &s, &["N", "T+1", "n"], &[None, t1, n])?;
         let shape = s.shape().to_vec();
-        let (samples, horizon, n) = (shape[0], shape[1].saturating_sub(1), shape[2]);
+        let (horizon, n) = (shape[1].saturating_sub(1), shape[2]);
         if horizon == 0 || n == 0 {
             return Err(value_error(format!(
                 "states: expected (N, T+1, n) with T, n >= 1, got {}",
@@ -221,13 +221,20 @@ impl OwnedBatch {
         }
         let a = as_array("actions", actions)?;
         let a = a.as_array();
-        check_shape("actions", &a, &["N", "T", "m"], &[Some(samples), Some(horizon), dims.map(|d| d.2)])?;
+        check_shape("actions", &a, &["N", "T", "m"], &[None, Some(horizon), dims.map(|d| d.2)])?;
         let m = a.shape()[2];
         if m == 0 {
             return Err(value_error("actions: expected (N, T, m) with m >= 1, got m = 0"));
         }
         let c = as_array("costs", costs)?;
         let c = c.as_array();
+        check_shape("costs", &c, &["N", "T+1"], &[None, Some(horizon + 1)])?;
+        // The number of rollouts N: the one that two of the three agree on (states' when all
+        // differ), so that the one that disagrees is named.
+        let counts = (shape[0], a.shape()[0], c.shape()[0]);
+        let samples = if counts.1 == counts.2 { counts.1 } else { counts.0 };
+        check_shape("states", &s, &["N", "T+1", "n"], &[Some(samples), t1, Some(n)])?;
+        check_shape("actions", &a, &["N", "T", "m"], &[Some(samples), Some(horizon), dims.map(|d| d.2)])?;
         check_shape("costs", &c, &["N", "T+1"], &[Some(samples), Some(horizon + 1)])?;
         Ok(Self {
             sizes: (samples, horizon, n, m),

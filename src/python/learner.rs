@@ -4,6 +4,7 @@
 
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::sync::MutexExt;
 use pyo3::types::{PyDict, PyTuple};
@@ -144,30 +145,30 @@ impl PyLearner {
         x0: &Bound<'_, PyAny>,
         horizon: Option<&Bound<'_, PyAny>>,
         n_samples: Option<&Bound<'_, PyAny>>,
-        cov_ini: f64,
-        epsilon: f64,
-        step_rule: &str,
-        cost_model: &str,
+        #[pyo3(from_py_with = arg_cov_ini)] cov_ini: f64,
+        #[pyo3(from_py_with = arg_epsilon)] epsilon: f64,
+        #[pyo3(from_py_with = arg_step_rule)] step_rule: &str,
+        #[pyo3(from_py_with = arg_cost_model)] cost_model: &str,
         seed: Option<&Bound<'_, PyAny>>,
         u0: Option<&Bound<'_, PyAny>>,
-        ridge: f64,
-        psd: bool,
-        margin: f64,
-        line_search_factors: Option<Vec<f64>>,
-        line_search_grow: Option<f64>,
-        score: &str,
+        #[pyo3(from_py_with = arg_ridge)] ridge: f64,
+        #[pyo3(from_py_with = arg_psd)] psd: bool,
+        #[pyo3(from_py_with = arg_margin)] margin: f64,
+        #[pyo3(from_py_with = arg_line_search_factors)] line_search_factors: Option<Vec<f64>>,
+        #[pyo3(from_py_with = arg_line_search_grow)] line_search_grow: Option<f64>,
+        #[pyo3(from_py_with = arg_score)] score: &str,
         targets: Option<&Bound<'_, PyAny>>,
-        v: f64,
-        alpha: f64,
-        exploration_distance: f64,
+        #[pyo3(from_py_with = arg_v)] v: f64,
+        #[pyo3(from_py_with = arg_alpha)] alpha: f64,
+        #[pyo3(from_py_with = arg_exploration_distance)] exploration_distance: f64,
         bounds: Option<&Bound<'_, PyAny>>,
-        bound_margin: f64,
-        envelope: Option<&Bound<'_, PySafetyEnvelope>>,
-        reuse: Option<f64>,
-        reuse_width: Option<f64>,
+        #[pyo3(from_py_with = arg_bound_margin)] bound_margin: f64,
+        #[pyo3(from_py_with = arg_envelope)] envelope: Option<PySafetyEnvelopeRef<'_>>,
+        #[pyo3(from_py_with = arg_reuse)] reuse: Option<f64>,
+        #[pyo3(from_py_with = arg_reuse_width)] reuse_width: Option<f64>,
         min_samples: Option<&Bound<'_, PyAny>>,
-        noisy_measurements: bool,
-        secant: Option<bool>,
+        #[pyo3(from_py_with = arg_noisy_measurements)] noisy_measurements: bool,
+        #[pyo3(from_py_with = arg_secant)] secant: Option<bool>,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -613,6 +614,61 @@ fn task_points(learner: &Learner) -> Option<usize> {
 
 /// Rollouts as `tell` and `observe` take them: the arrays in the learner's sizes, and the
 /// task model's tool points `(N, T+1, P, 3)` (None for the other models, which ignore them).
+/// A wrong type's `TypeError` for the constructor argument `name`, naming it (PyO3 adds the
+/// name only as a note); other errors as they are.
+fn named_type_error(name: &str, obj: &Bound<'_, PyAny>, error: PyErr) -> PyErr {
+    let py = obj.py();
+    if !error.is_instance_of::<PyTypeError>(py) {
+        return error;
+    }
+    let named = PyTypeError::new_err(format!("{name}: {}", error.value(py)));
+    named.set_cause(py, Some(error));
+    named
+}
+
+/// Extractors of the constructor's typed arguments whose errors name the argument.
+macro_rules! named_args {
+    ($($extractor:ident: $name:literal => $kind:ty),* $(,)?) => {$(
+        #[allow(clippy::needless_lifetimes)] // 'a is needed for the &str ones
+        fn $extractor<'a>(obj: &'a Bound<'_, PyAny>) -> PyResult<$kind> {
+            obj.extract::<$kind>().map_err(|error| named_type_error($name, obj, error.into()))
+        }
+    )*};
+}
+
+named_args! {
+    arg_cov_ini: "cov_ini" => f64,
+    arg_epsilon: "epsilon" => f64,
+    arg_step_rule: "step_rule" => &'a str,
+    arg_cost_model: "cost_model" => &'a str,
+    arg_ridge: "ridge" => f64,
+    arg_psd: "psd" => bool,
+    arg_margin: "margin" => f64,
+    arg_line_search_factors: "line_search_factors" => Option<Vec<f64>>,
+    arg_line_search_grow: "line_search_grow" => Option<f64>,
+    arg_score: "score" => &'a str,
+    arg_v: "v" => f64,
+    arg_alpha: "alpha" => f64,
+    arg_exploration_distance: "exploration_distance" => f64,
+    arg_bound_margin: "bound_margin" => f64,
+    arg_reuse: "reuse" => Option<f64>,
+    arg_reuse_width: "reuse_width" => Option<f64>,
+    arg_noisy_measurements: "noisy_measurements" => bool,
+    arg_secant: "secant" => Option<bool>,
+}
+
+type PySafetyEnvelopeRef<'py> = Bound<'py, PySafetyEnvelope>;
+
+fn arg_envelope<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Option<PySafetyEnvelopeRef<'py>>> {
+    if obj.is_none() {
+        return Ok(None);
+    }
+    match obj.cast::<PySafetyEnvelope>() {
+        Ok(envelope) => Ok(Some(envelope.clone())),
+        Err(error) => Err(named_type_error("envelope", obj, error.into())),
+    }
+}
+
 fn rollouts_arg(
     learner: &Learner,
     states: &Bound<'_, PyAny>,
