@@ -172,15 +172,35 @@ impl LinearGaussian {
     /// # Errors
     /// `Invalid` when `cov_ini` is not positive and finite, `NonFinite` for `u0`.
     pub fn initial(horizon: usize, state_dim: usize, u0: &DVector<f64>, cov_ini: f64) -> Result<Self> {
-        if !(cov_ini.is_finite() && cov_ini > 0.0) {
-            return Err(crate::error::invalid("cov_ini", format!("expected a positive finite number, got {cov_ini}")));
+        Self::initial_diagonal(horizon, state_dim, u0, &DVector::from_element(u0.len(), cov_ini))
+    }
+
+    /// The initial controller with a variance of its own for each action, `S_t = diag(variances)`
+    /// (`cov_ini` times the squared action units).
+    ///
+    /// # Errors
+    /// `Invalid` when a variance is not positive and finite, `NonFinite` for `u0`.
+    pub fn initial_diagonal(
+        horizon: usize,
+        state_dim: usize,
+        u0: &DVector<f64>,
+        variances: &DVector<f64>,
+    ) -> Result<Self> {
+        if let Some(v) = variances.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(crate::error::invalid(
+                "cov_ini",
+                format!("expected a positive finite exploration variance, got {v}"),
+            ));
         }
         let m = u0.len();
+        if variances.len() != m {
+            return Err(crate::error::shape_error("cov_ini", format!("{m} variances"), format!("{}", variances.len())));
+        }
         check_size("horizon", &[horizon, m * (state_dim + 3 * m + 1) + 1])?;
         Self::new(
             vec![DMatrix::zeros(m, state_dim); horizon],
             vec![u0.clone(); horizon],
-            vec![DMatrix::identity(m, m) * cov_ini; horizon],
+            vec![DMatrix::from_diagonal(variances); horizon],
         )
     }
 

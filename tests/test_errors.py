@@ -482,10 +482,8 @@ def test_learner_tell_non_finite(which):
 
 
 def test_learner_tell_too_few_samples():
-    L = learner(n_samples=20)
-    X, U, C = tell_batch(N=20)
-    expect(ValueError, lambda: L.tell(X, U, C), "samples", "36", "20")
-    assert L.iteration == 0 and L.candidates == []
+    # A batch size too small for the fits is refused before any rollout, naming it.
+    expect(ValueError, lambda: learner(n_samples=20), "n_samples", "36", "20")
 
 
 def test_learner_tell_accepts_lists_and_integers():

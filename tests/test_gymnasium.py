@@ -14,6 +14,7 @@ import pytest
 gymnasium = pytest.importorskip("gymnasium")
 
 import ilqg_rs  # noqa: E402
+from ilqg_rs.environment import ACTION_RANGE_UNITS  # noqa: E402
 from ilqg_rs.envs import GymnasiumEnvironment, from_gymnasium  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
@@ -106,12 +107,13 @@ def test_learn_reaches_0_1_mm_in_degrees_with_the_state_and_task_models():
     assert learner.result.distance == pytest.approx(true_distance_mm(learner.result.mean_actions[-1]), rel=1e-9)
 
 
-def test_radian_actions_without_a_scale_warn_about_the_exploration():
-    with pytest.warns(UserWarning, match="action_scale=180 / np.pi"):
-        from_gymnasium(PlanarReacher(), reward_scale=1000.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        wrapped()
+def test_radian_actions_work_with_the_defaults():
+    """No unit conversion: the learner's exploration and margins follow the action range."""
+    env = from_gymnasium(PlanarReacher(), reward_scale=1000.0, exact_measurements=True)
+    learner = ilqg_rs.Learner(env.x0, seed=1)
+    history = ilqg_rs.learn(env, learner, progress=False)
+    assert history.converged, history.to_frame().to_string()
+    np.testing.assert_allclose(learner.action_unit, 2 * np.radians(150.0) / ACTION_RANGE_UNITS)
 
 
 def test_refusals_name_the_argument():

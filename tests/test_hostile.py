@@ -342,10 +342,11 @@ def test_distance_costs_that_overflow_are_refused():
 
 
 def test_costs_whose_sum_overflows_are_refused_by_the_learner():
-    """The batch cost (mean of sum_t c_t) and the line search's total score of costs near
-    1.79e308 would be Inf: a ValueError naming costs, the learner unchanged."""
+    """The batch cost (mean of sum_t c_t, for the objective summed over the horizon) and the
+    line search's total score of costs near 1.79e308 would be Inf: a ValueError naming costs,
+    the learner unchanged."""
     p = H.problem()
-    learner = H.task_learner()
+    learner = H.task_learner(horizon_cost="sum")
     before = copy.deepcopy(learner)
     with pytest.raises(ValueError, match=r"^costs: .*overflows float64"):
         learner.tell(p["states"], p["actions"], np.full_like(p["costs"], 1.79e308), p["tool_points"])
@@ -410,7 +411,8 @@ def test_a_batch_without_exploration_is_refused(N):
     for cost_model in ("state", "state_action"):
         with pytest.raises(ValueError, match=r"^actions: every sample has the same action at step 1"):
             ilqg_rs.fit(X, U, C, cost_model)
-    learner = ilqg_rs.Learner(H.problem()["x0"], horizon=H.T, n_samples=N, seed=1)
+    # The learner's own batch size; the refusal does not depend on it.
+    learner = ilqg_rs.Learner(H.problem()["x0"], horizon=H.T, seed=1)
     with pytest.raises(ValueError, match=r"^actions: every sample has the same action at step 1"):
         learner.tell(X, U, C)
     assert learner.iteration == 0 and learner.candidates == []

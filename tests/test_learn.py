@@ -40,6 +40,7 @@ ROW_KEYS = {
     "spread",
     "cost_r2",
     "message",
+    "failure",
     "confirmed",
     "confirmed_distance",
     "distance_bound",
@@ -108,6 +109,7 @@ class ThinEnv:
         self.state_dim = env.state_dim
         self.action_dim = env.action_dim
         self.exact_measurements = env.exact_measurements
+        self.action_is_next_state = env.action_is_next_state
         self.steps = 0
 
     @property

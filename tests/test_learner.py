@@ -1,5 +1,6 @@
 """ilqg_rs.Learner driven by hand on a toy kinematic system x_{t+1} = u_t (n = m = 3),
-cost c_t = |x_t - target|^2, T = 2, N = 40.
+cost c_t = |x_t - target|^2, T = 2, N = 40. The goal is every visited state: the learners
+minimise the cost summed over the horizon (``horizon_cost="sum"``).
 
 Protocol: roll out ``learner.controller`` with ``learner.sample_noise()`` (N, T, m), call
 ``learner.tell(states, actions, costs)``; with the line search, run every
@@ -50,6 +51,7 @@ def distance(ctrl):
 
 
 def make(rule="line_search", seed=3, epsilon=10.0, **kw):
+    kw.setdefault("horizon_cost", "sum")
     return ilqg_rs.Learner(X0, horizon=T, n_samples=N, step_rule=rule, seed=seed, epsilon=epsilon, **kw)
 
 

@@ -42,7 +42,7 @@ def test_a_state_written_before_rollouts_were_counted_loads_with_zero():
 
 
 def test_result_is_the_kept_controller_and_its_measured_score():
-    learner = make()
+    learner = make(score="final")
     X, U, C = rollout(learner.controller, learner.sample_noise(), N)
     learner.tell(X, U, C)
     learner.evaluate(evaluation_costs(learner.candidates))

@@ -30,8 +30,8 @@ def test_steps_and_resets_add_their_moves():
 
 def test_batched_rollouts_count_the_way_back_between_rollouts():
     env = IiwaPositioning.situation("R")
-    learner = ilqg_rs.Learner(env.x0, horizon=2, n_samples=5, seed=0)
-    noise = learner.sample_noise()
+    learner = ilqg_rs.Learner(env.x0, horizon=2, seed=0)
+    noise = learner.sample_noise(5)
     batch = env.rollouts(learner.controller, noise)
     # by hand: rollout i starts by going back from where rollout i-1 ended (the first from x0,
     # where the arm is: no move)

@@ -112,8 +112,8 @@ def test_an_environment_without_noise_is_exact_and_unchanged():
 def test_the_same_noise_seed_gives_the_same_measurements():
     def run():
         env = IiwaPositioning.situation("S", noise=ARM_LIKE, noise_seed=3)
-        learner = ilqg_rs.Learner(env.x0, horizon=1, n_samples=5, seed=0)
-        return env.rollouts(learner.controller, learner.sample_noise()).tool_points
+        learner = ilqg_rs.Learner(env.x0, horizon=1, seed=0)
+        return env.rollouts(learner.controller, learner.sample_noise(5)).tool_points
 
     np.testing.assert_array_equal(run(), run())
 

@@ -40,6 +40,7 @@ __all__ = [
     "EnvelopeViolation",
     "ETA_MIN",
     "ETA_MAX",
+    "MAX_FAILED_STEPS",
     "EPSILON_MIN",
     "DEFAULT_ALPHA",
     "DEFAULT_V",
@@ -55,6 +56,9 @@ ETA_MIN: Final = 1e-08
 """Smallest eta the eta search tries (it grows eta by 10 from here until Q_uu is PD)."""
 ETA_MAX: Final = 1e16
 """Largest eta the eta search tries; a large eta returns (nearly) the old controller."""
+MAX_FAILED_STEPS: Final = 3
+"""A driver ends a run after this many steps in a row that failed on their batch's numbers
+(``Learner.failed_steps``; ``Update.failure`` says why)."""
 EPSILON_MIN: Final = 1e-06
 """The smallest KL bound the line search goes down to after rejections (the KL's rounding
 noise: a smaller bound changes nothing)."""
@@ -387,6 +391,11 @@ class Update:
     @property
     def message(self) -> str:
         """A human-readable note on the step ("" when there is nothing to say)."""
+    @property
+    def failure(self) -> str | None:
+        """Why the step failed on the batch's numbers (the eta search, a covariance not
+        positive definite, a fit short of samples), when it did: the iteration was rejected,
+        the controller and epsilon kept, the batch counted. None otherwise."""
     def to_dict(self) -> dict[str, Any]:
         """The fields as a dict (for pandas)."""
 
@@ -407,10 +416,15 @@ class Learner:
         x0: the start state (n,).
         horizon: T >= 1; None for the cost model's recommended value (3 for
             "state"/"state_action", 1 for "task").
-        n_samples: N >= 2 rollouts per batch; None for the recommended value (40, or 8 for
-            "task"; on noisy measurements 60 for "state"/"state_action" and 9 for "task",
-            see ``noisy_measurements``).
-        cov_ini: the initial exploration covariance ``cov_ini * I`` (> 0).
+        n_samples: N rollouts per batch, at least what the fits need for n states and m
+            actions (``ValueError`` otherwise): the dynamics' ``m + 1`` (``n + m + 1`` for
+            T > 1) and the "state" quadratic's ``1 + n + n(n+1)/2`` or the "task" model's
+            ``n + 1``. None for the recommended value: the "state" quadratic's parameters and 4
+            more (40 for 7 joints), "state_action" the same of its quadratic in ``[x; u]``,
+            "task" its minimum (8 for 7 joints); on noisy measurements 5/3 of the parameters
+            (60) and one more for "task" (9), see ``noisy_measurements``.
+        cov_ini: the initial exploration covariance ``cov_ini * U^2`` (> 0), ``U`` the
+            ``action_unit``: a variance in action units.
         epsilon: the initial KL bound epsilon_ini (> 0).
         step_rule: how epsilon adapts: "paper" (reject a worse batch, halve epsilon),
             "gps" (scale by predicted/actual improvement) or "line_search" (noise-free
@@ -431,7 +445,8 @@ class Learner:
             candidate ``min(grow * epsilon, epsilon_ini)`` (>= 1; 1 = none); None for the
             recommended 4, or 8 for "task".
         score: line search: a noise-free rollout's score, "final" (c_T) or "total"
-            (sum_t c_t).
+            (the objective ``sum_t w_t c_t``); None follows ``horizon_cost`` ("final" for
+            "final", else "total").
         targets: the target points (P, 3) of the "task" model.
         v: "task" model: v of the distance cost ``l(s) = s + v log(s + alpha)`` of the mean
             squared point distance s (>= 0).
@@ -444,8 +459,8 @@ class Learner:
             model's mean trajectory stay ``bound_margin`` inside them (joints the free step
             drives past a bound are pinned there by stiff penalties and the step re-solved).
             None: no bounds.
-        bound_margin: the distance kept from the bounds (>= 0; checked only with
-            ``bounds``).
+        bound_margin: the distance kept from the bounds, in action units (>= 0; checked only
+            with ``bounds``).
         envelope: a ``SafetyEnvelope`` with m = n joints, carried by every controller handed
             out (``controller``, ``candidates``), so their ``act`` keeps each action inside
             it; pass the actions actually executed to ``tell``. When ``bounds`` is None, the
@@ -461,6 +476,16 @@ class Learner:
             None for the recommended value (1 for "task", 0 for "state"/"state_action").
         reuse_width: sample reuse: the kernel's width in action units (degrees on the
             iiwa), the distance over which the model stays linear (> 0); None for 3.
+        horizon_cost: the objective over the horizon, ``sum_t w_t c_t`` of the measured
+            costs: "final" (None, the default: ``c_T`` alone, what success is judged by),
+            "sum" (every step alike, the paper's iLQG objective) or T+1 weights ``>= 0``
+            with some positive after t = 0. The fits model it, the step minimises it and the
+            batch cost is its mean.
+        action_unit: the unit of each action, a number or (m,) positive: ``cov_ini`` is a
+            variance, ``bound_margin`` and ``reuse_width`` distances in it. None: 1 each (a
+            degree for the iiwa); ``ilqg_rs.learn`` then takes the environment's
+            (``ilqg_rs.environment.action_units``: declared, or 1/240 of each action's
+            range).
         min_samples: sample reuse: the fewest new samples per batch (>= 2; at most
             ``n_samples`` are asked for); None for 3.
         noisy_measurements: whether the costs and states told are noisy measurements
@@ -508,7 +533,7 @@ class Learner:
         margin: float = 0.0,
         line_search_factors: Sequence[float] | None = None,
         line_search_grow: float | None = None,
-        score: _Score = "final",
+        score: _Score | None = None,
         targets: ArrayLike | None = None,
         v: float = 0.1,
         alpha: float = 1e-7,
@@ -521,7 +546,29 @@ class Learner:
         min_samples: int | None = None,
         noisy_measurements: bool = False,
         secant: bool | None = None,
+        horizon_cost: Literal["final", "sum"] | ArrayLike | None = None,
+        action_unit: float | ArrayLike | None = None,
     ) -> Self: ...
+    @property
+    def horizon_cost(self) -> Literal["final", "sum"] | _Array:
+        """The objective over the horizon: "final", "sum" or the weights (T+1,); settable
+        before the first ``tell`` (the score follows it)."""
+    @horizon_cost.setter
+    def horizon_cost(self, horizon_cost: Literal["final", "sum"] | ArrayLike) -> None: ...
+    @property
+    def cost_weights(self) -> _Array:
+        """The weights (T+1,) of the measured costs c_0..c_T in the objective."""
+    @property
+    def action_unit(self) -> _Array:
+        """The unit of each action (m,); settable (None: 1 each) before the first ``tell``."""
+    @action_unit.setter
+    def action_unit(self, unit: float | ArrayLike | None) -> None: ...
+    @property
+    def action_unit_given(self) -> bool:
+        """Whether the action units were given or set, rather than the default of 1 each."""
+    @property
+    def failed_steps(self) -> int:
+        """Steps in a row that failed on their batch's numbers (0 after one that did not)."""
     @property
     def controller(self) -> LinearGaussian:
         """The controller to sample the next batch from, (T, m, n), carrying the envelope."""

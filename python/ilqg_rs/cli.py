@@ -304,7 +304,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
     import ilqg_rs
     from ilqg_rs.arm import ArmError, ArmStartMismatch, KstArm
     from ilqg_rs.environment import declares_exact_measurements
-    from ilqg_rs.loop import before_first_batch, bounds_from_environment, run_settings
+    from ilqg_rs.loop import before_first_batch, defaults_from_environment, run_settings
     from ilqg_rs.runlog import RunLogLocked, check_log
 
     # 1. The run log, before anything is connected.
@@ -329,7 +329,7 @@ def _arm_run(args: argparse.Namespace) -> tuple[Any, Any]:
         # The arm's measurements are noisy: the batch is the one learn will ask for.
         options["noisy_measurements"] = not declares_exact_measurements(arm)
         learner = ilqg_rs.Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=envelope, **options)
-        bounds_from_environment(learner, arm)
+        defaults_from_environment(learner, arm)
         return learner, run_settings(learner)
 
     def check(learner: Any, settings: dict[str, Any]) -> None:

@@ -16,7 +16,14 @@ Required (:class:`Environment`): ``state_dim`` (n), ``action_dim`` (m), ``reset(
   confirms a success from one noise-free rollout; without it (a real arm), it repeats them;
 * :class:`ReportsMotionTime`: ``motion_time``, the seconds of motion of every move so far (the
   robot's time: a simulation's estimate, a real arm's measurement); ``learn`` records it per
-  iteration.
+  iteration;
+* :class:`DeclaresActionUnit`: ``action_unit``, a number or ``(m,)``: the size of a small, safe
+  change of each action (a degree for the iiwa's joint targets), the unit of the learner's
+  exploration, bound margin and reuse width; without it ``learn`` takes
+  ``1 / ACTION_RANGE_UNITS`` of each action's range from ``joint_limits``;
+* :class:`DeclaresActionIsNextState`: ``action_is_next_state = True`` says that the action is
+  the state to go to (joint targets of a position-controlled arm whose state is its joints):
+  commanding the start keeps the arm there, so ``learn`` knows that rollout without moving.
 
 A real arm's measured start differs a little from ``x0`` every time; ``learn`` accepts
 starts within its ``start_tolerance`` of ``x0``.
@@ -36,13 +43,18 @@ import numpy as np
 from ilqg_rs._core import LinearGaussian
 
 __all__ = [
+    "ACTION_RANGE_UNITS",
     "BatchedRollouts",
+    "DeclaresActionIsNextState",
+    "DeclaresActionUnit",
     "DeclaresExactMeasurements",
     "Environment",
     "HasJointLimits",
     "ReportsMotionTime",
     "ReportsToolPoints",
     "RolloutBatch",
+    "action_is_next_state",
+    "action_units",
     "check_environment",
     "declares_exact_measurements",
     "has_batched_rollouts",
@@ -147,6 +159,28 @@ class ReportsMotionTime(Protocol):
         ...
 
 
+@runtime_checkable
+class DeclaresActionUnit(Protocol):
+    """The size of a small, safe change of each action, in its own units."""
+
+    @property
+    def action_unit(self) -> float | np.ndarray:
+        """A number for every action, or ``(m,)``: positive and finite."""
+        ...
+
+
+@runtime_checkable
+class DeclaresActionIsNextState(Protocol):
+    """Whether the action is the state to go to (a position-commanded arm)."""
+
+    @property
+    def action_is_next_state(self) -> bool: ...
+
+
+#: Without a declared ``action_unit``, an action's unit is its range over this: the iiwa's
+#: narrowest joint range (±120°) spans 240 of its units, the degrees its defaults are made for.
+ACTION_RANGE_UNITS = 240.0
+
 _REQUIRED = ("state_dim", "action_dim", "reset", "step", "distance")
 
 
@@ -185,3 +219,38 @@ def joint_limits(env: object) -> np.ndarray | None:
     """``env.joint_limits`` as a float64 ``(m, 2)`` array, or None when it has none."""
     limits = getattr(env, "joint_limits", None)
     return None if limits is None else np.asarray(limits, dtype=np.float64)
+
+
+def action_is_next_state(env: object) -> bool:
+    """Whether ``env`` says its action is the next state (:class:`DeclaresActionIsNextState`)."""
+    return getattr(env, "action_is_next_state", False) is True
+
+
+def action_units(env: object, action_dim: int) -> np.ndarray | None:
+    """The unit of each of the ``action_dim`` actions ``(m,)``: ``env.action_unit`` when it
+    declares one, else ``1 / ACTION_RANGE_UNITS`` of each action's range from
+    ``env.joint_limits`` (1 where a range is unbounded), or None when neither is known.
+
+    Raises:
+        ValueError: a declared ``action_unit`` that is not a positive finite number or ``(m,)``
+            of them.
+    """
+    declared = getattr(env, "action_unit", None)
+    if declared is not None:
+        try:
+            unit = np.broadcast_to(np.asarray(declared, dtype=np.float64), (action_dim,)).copy()
+        except (TypeError, ValueError):
+            unit = None
+        if unit is None or not np.all(np.isfinite(unit) & (unit > 0)):
+            raise ValueError(
+                f"env: action_unit must be a positive finite number or ({action_dim},) of them, got {declared!r}"
+            )
+        return unit
+    limits = joint_limits(env)
+    if limits is None or limits.shape != (action_dim, 2):
+        return None
+    width = limits[:, 1] - limits[:, 0]
+    bounded = np.isfinite(width) & (width > 0)
+    if not np.any(bounded):
+        return None
+    return np.where(bounded, width / ACTION_RANGE_UNITS, 1.0)

@@ -42,6 +42,11 @@ class History:
         tolerance: mm.
         initial_distance: distance at the start state, mm.
         settings: the learner and cost settings of the run.
+        stop_reason: why the run ended: ``"converged"``, ``"max_iterations"``,
+            ``"failed_steps"`` (``ilqg_rs.MAX_FAILED_STEPS`` steps in a row failed on their
+            batch's numbers; each row's ``failure`` says why), ``"epsilon_floor"`` (the KL bound
+            at its floor), ``"error"`` (the history an escaping exception carries), or None
+            (a history saved before it was recorded).
     """
 
     rows: list[dict[str, Any]]
@@ -49,6 +54,7 @@ class History:
     tolerance: float
     initial_distance: float
     settings: dict[str, Any]
+    stop_reason: str | None = None
 
     @property
     def iterations(self) -> int:
@@ -107,6 +113,7 @@ class History:
             "best_distance": self.best_distance,
             "initial_distance": self.initial_distance,
             "tolerance": self.tolerance,
+            "stop_reason": self.stop_reason,
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -130,11 +137,13 @@ class History:
             tolerance=summary["tolerance"],
             initial_distance=summary["initial_distance"],
             settings=document["settings"],
+            stop_reason=summary.get("stop_reason"),
         )
 
     def __repr__(self) -> str:
         state = "converged" if self.converged else "not converged"
+        stopped = "" if self.stop_reason in (None, "converged") else f", stopped: {self.stop_reason}"
         return (
             f"History({state}: {self.iterations} iterations, {self.rollouts} rollouts, "
-            f"final distance {self.final_distance:.4g} mm)"
+            f"final distance {self.final_distance:.4g} mm{stopped})"
         )

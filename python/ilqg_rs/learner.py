@@ -31,11 +31,13 @@ class LearnerResult:
     Attributes:
         controller: the controller kept (with the line search: the best one measured
             noise-free; it carries the learner's envelope, if any).
-        mean_actions: its noise-free commands ``(T, m)`` from the start ``x0`` (the mean of
-            ``controller`` along its own mean trajectory; for a learner whose actions are the
-            next state, ``mean_actions[-1]`` is the pose it ends at).
-        cost: its noise-free score (``c_T``, or ``sum_t c_t`` with ``score="total"``) as last
-            measured; None before the line search measured one.
+        mean_actions: its noise-free commands ``(T, m)`` from the start ``x0``: along the
+            kept controller's noise-free rollout where the learner has it (the "task" model),
+            else taking each action as the next state (``mean_actions[-1]`` is then the pose
+            it ends at). Where neither holds (``m != n`` with a scalar-cost model) only the
+            first command is known: ``(1, m)``.
+        cost: its noise-free score (``c_T``, or ``sum_t w_t c_t`` with ``score="total"``) as
+            last measured; None before the line search measured one.
         distance: its final distance (mm) where the learner knows it: the "task" model, from
             the noise-free tool points it kept (the mean distance of the tool points to
             ``targets``); None for the scalar-cost models (``ilqg_rs.learn``'s ``History``
@@ -69,17 +71,19 @@ class Learner(_core.Learner):
 
     ``Learner(x0, horizon=None, n_samples=None, cov_ini=1.0, epsilon=1e4,
     step_rule="line_search", cost_model="state", seed=None, u0=None, ridge=1e-6, psd=True,
-    margin=0.0, line_search_factors=None, line_search_grow=None, score="final", targets=None,
+    margin=0.0, line_search_factors=None, line_search_grow=None, score=None, targets=None,
     v=0.1, alpha=1e-7, exploration_distance=100.0, bounds=None, bound_margin=1.0,
     envelope=None, reuse=None, reuse_width=None, min_samples=None, noisy_measurements=False,
-    secant=None)``
+    secant=None, horizon_cost=None, action_unit=None)``
 
     Args:
         x0: the start state ``(n,)`` (degrees for the iiwa).
         horizon, n_samples: ``T`` and ``N``; None takes the recommended values of the cost model
-            (``"state"``/``"state_action"``: T = 3, N = 40, or N = 60 on noisy measurements;
-            ``"task"``: T = 1, N = 8, or N = 9 on noisy measurements).
-        cov_ini: the initial exploration variance ``S_t = cov_ini I`` (degrees²).
+            (``"state"``/``"state_action"``: T = 3, ``"task"``: T = 1) and of the problem's
+            sizes n and m (for the iiwa's 7 joints N = 40, or 60 on noisy measurements, and
+            8 or 9 for ``"task"``). A batch too small for the fits is refused here.
+        cov_ini: the initial exploration variance ``S_t = cov_ini U^2``, ``U`` the action units
+            (degrees² on the iiwa).
         epsilon: the initial KL bound.
         step_rule: ``"line_search"`` (default, measured best), ``"paper"`` or ``"gps"``.
         cost_model: ``"state"`` (the paper's quadratic fit of the measured cost in ``x``),
@@ -93,7 +97,8 @@ class Learner(_core.Learner):
         line_search_factors, line_search_grow: candidate epsilons ``eps * factors`` and, while
             ``eps < epsilon``, ``min(grow * eps, epsilon)`` first; None takes the cost model's
             recommended values.
-        score: ``"final"`` (the final cost ``c_T``, default) or ``"total"`` (``sum_t c_t``).
+        score: ``"final"`` (the final cost ``c_T``) or ``"total"`` (the objective
+            ``sum_t w_t c_t``); None follows ``horizon_cost``.
         targets: ``(P, 3)`` target points of the task model (mm); v, alpha: its distance cost.
         exploration_distance: the task model resets ``S = cov_ini min(1, d / this)^2 I`` after
             each accepted step (0 disables it).
@@ -116,6 +121,13 @@ class Learner(_core.Learner):
         secant: the "task" model's secant steps: after an accepted step, steps on the last
             fit's model corrected along the move, one noise-free rollout each (a single
             candidate in ``candidates``), before the next batch. None: on for "task".
+        horizon_cost: the objective ``sum_t w_t c_t`` over the horizon: ``"final"`` (None,
+            default: the cost at its end, what success is judged by), ``"sum"`` (every step
+            alike) or ``T+1`` weights. Settable before the first ``tell``.
+        action_unit: the unit of each action (a number, or ``(m,)``) in which ``cov_ini``,
+            ``bound_margin`` and ``reuse_width`` are measured; None: 1 each, and
+            ``ilqg_rs.learn`` takes the environment's (declared, or from the action range).
+            Settable before the first ``tell``.
 
     Protocol (``ilqg_rs.learn`` runs it for you):
 
@@ -183,11 +195,17 @@ class Learner(_core.Learner):
         iterations and rollouts used: a :class:`LearnerResult`."""
         controller = self.controller
         x = np.asarray(self.x0, dtype=np.float64)
+        reference = self.reference
+        states = None if reference is None else np.asarray(reference[0], dtype=np.float64)
         actions = []
         for t in range(self.horizon):
+            if states is not None:
+                x = states[t]  # the kept controller's noise-free rollout
+            elif t > 0 and self.action_dim != self.state_dim:
+                break  # the states after the first step are the environment's, not known here
             u = np.asarray(controller.act(t, x), dtype=np.float64)
             actions.append(u)
-            if u.shape == x.shape:
+            if states is None:
                 x = u  # the action is the next state (the iiwa's convention)
         return LearnerResult(
             controller=controller,
@@ -210,8 +228,11 @@ class Learner(_core.Learner):
         """Why learning should stop now, as pycma's ``stop()``: a dict of the criteria met
         (empty, so false, while learning should go on).
 
-        Always checked: ``"epsilon_floor"``, the KL bound has reached its floor
-        after repeated rejections (``ilqg_rs.EPSILON_MIN``: smaller steps change nothing). The others only when given:
+        Always checked: ``"epsilon_floor"``, the KL bound has reached its floor after repeated
+        rejections (``ilqg_rs.EPSILON_MIN``: smaller steps change nothing), and
+        ``"failed_steps"``, the last ``ilqg_rs.MAX_FAILED_STEPS`` steps failed on their
+        batch's numbers (a fit or the eta search; ``Update.failure`` says why). The others only
+        when given:
 
         Args:
             tolerance: mm; met when the learner knows its distance (:attr:`result`) and it is
@@ -244,6 +265,8 @@ class Learner(_core.Learner):
             return met  # an iteration is half done: evaluate() first
         if self.epsilon <= _core.EPSILON_MIN:
             met["epsilon_floor"] = _core.EPSILON_MIN
+        if self.failed_steps >= _core.MAX_FAILED_STEPS:
+            met["failed_steps"] = self.failed_steps
         if tolerance is not None:
             distance = self._known_distance()
             if distance is not None and distance < tolerance:

@@ -26,6 +26,8 @@ from ilqg_rs import _core
 from ilqg_rs.confirm import Confirmation, confirm
 from ilqg_rs.environment import (
     Environment,
+    action_is_next_state,
+    action_units,
     check_environment,
     declares_exact_measurements,
     has_batched_rollouts,
@@ -37,7 +39,15 @@ from ilqg_rs.history import History
 from ilqg_rs.runlog import Recorder, check_log
 from ilqg_rs.trajectories import Trajectories
 
-__all__ = ["before_first_batch", "bounds_from_environment", "cost_settings", "learn", "run_settings", "stalled"]
+__all__ = [
+    "before_first_batch",
+    "bounds_from_environment",
+    "cost_settings",
+    "defaults_from_environment",
+    "learn",
+    "run_settings",
+    "stalled",
+]
 
 Row = dict[str, Any]
 
@@ -80,6 +90,7 @@ def learn(
     confidence: float = 0.99,
     max_confirmations: int = 8,
     restarts: int | None = None,
+    horizon_cost: Any = None,
 ) -> History:
     """Runs ``learner`` on ``env`` until the noise-free distance is below ``tolerance`` (mm)
     or ``max_iterations`` iterations.
@@ -92,9 +103,22 @@ def learn(
     tolerance); with the other rules the new controller gets one noise-free rollout per
     iteration to measure its distance. All of them count in ``History.rollouts``.
 
+    The objective is the learner's ``horizon_cost``: by default the cost at the end of the
+    horizon, what success is judged by (the distance there); ``horizon_cost="sum"`` counts every
+    step alike, an array ``(T+1,)`` weighs them. Given here, it is set on the learner (before its
+    first step) and recorded in the history and the run log.
+
     When the learner has no ``bounds`` and the environment has ``joint_limits`` (an ``(m, 2)``
     array of ``[low, high]``), the learner gets them (unless ``bounds_from_env=False``): its
-    mean commands then stay ``learner.bound_margin`` inside the joints' range.
+    mean commands then stay ``learner.bound_margin`` inside the joints' range. A learner whose
+    ``action_unit`` was not given takes the environment's (``defaults_from_environment``): its
+    exploration, bound margin and reuse width then follow the action space's units or range.
+
+    A step that fails on its batch's numbers (a fit, the eta search) is a rejected iteration
+    whose row says why (``failure``); the run ends after ``ilqg_rs.MAX_FAILED_STEPS`` of them
+    in a row, or when the KL bound reaches its floor (``History.stop_reason``). An exception
+    that escapes (from the environment, say) carries the history so far as its ``history``
+    attribute: the rows, the best controller's distance and every rollout spent.
 
     A success is confirmed, not taken from one measurement: when the measured noise-free
     distance of the controller kept falls below ``tolerance``, the same controller is rolled out
@@ -148,10 +172,11 @@ def learn(
     restarts = _check_restarts(learner, restarts)
     confirmation = _ConfirmationRule.of(env, confirm, confidence, max_confirmations)
     start_tolerance = _check_start_tolerance(start_tolerance)
+    if horizon_cost is not None:
+        learner.horizon_cost = horizon_cost
     if not confirmation.exact:
         learner.noisy_measurements = True
-    if bounds_from_env:
-        bounds_from_environment(learner, env)
+    defaults_from_environment(learner, env, bounds=bounds_from_env)
     v, alpha = cost_settings(learner, v, alpha)
     _check_task_needs(env, learner)
     settings = _settings(learner, v, alpha)
@@ -169,30 +194,70 @@ def learn(
     total = rows[-1]["total_rollouts"] if rows else 0
     distance = rows[-1]["distance"] if rows else initial_distance
     converged = bool(rows) and _converged(rows[-1], tolerance)
-    with recorder, _progress_bar(progress, max_iterations) as report:
-        while not converged and len(rows) < max_iterations:
-            iteration = len(rows) + 1
-            restart = _restart_seed(rows, initial_distance, tolerance, restarts, settings["seed"])
-            # Resumed past this iteration's tell, the learner then takes the logged state.
-            if restart is not None:
-                learner.restart(restart)
-            row = run.iteration(iteration, distance, total)
-            row["restart"] = restart is not None
-            row["total_motion_time"] = _total_motion_time(rows, row)
-            total, distance = row["total_rollouts"], row["distance"]
-            converged = _converged(row, tolerance)
-            rows.append(row)
-            recorder.record_update(iteration, row)
-            if callback is not None:
-                callback(row)
-            report(row)
-    return History(
-        rows=rows,
-        converged=converged,
-        tolerance=tolerance,
-        initial_distance=initial_distance,
-        settings=settings,
-    )
+
+    def history(stop_reason: str | None) -> History:
+        return History(
+            rows=rows,
+            converged=converged,
+            tolerance=tolerance,
+            initial_distance=initial_distance,
+            settings=settings,
+            stop_reason=stop_reason,
+        )
+
+    stop_reason = "converged" if converged else None
+    try:
+        with recorder, _progress_bar(progress, max_iterations) as report:
+            while stop_reason is None and len(rows) < max_iterations:
+                iteration = len(rows) + 1
+                restart = _restart_seed(rows, initial_distance, tolerance, restarts, settings["seed"])
+                # Resumed past this iteration's tell, the learner then takes the logged state.
+                if restart is not None:
+                    learner.restart(restart)
+                row = run.iteration(iteration, distance, total)
+                row["restart"] = restart is not None
+                row["total_motion_time"] = _total_motion_time(rows, row)
+                total, distance = row["total_rollouts"], row["distance"]
+                converged = _converged(row, tolerance)
+                rows.append(row)
+                recorder.record_update(iteration, row)
+                if callback is not None:
+                    callback(row)
+                report(row)
+                stop_reason = _stop_reason(learner, converged)
+    except BaseException as exc:
+        # Nothing spent is lost: the rows so far travel with the exception.
+        _attach_history(exc, history("error"))
+        raise
+    return history(stop_reason or "max_iterations")
+
+
+def _stop_reason(learner: _core.Learner, converged: bool) -> str | None:
+    """Why the run ends after an iteration, or None: a confirmed success, failed steps in a
+    row, or the KL bound at its floor with nothing pending."""
+    if converged:
+        return "converged"
+    if learner.failed_steps >= _core.MAX_FAILED_STEPS:
+        return "failed_steps"
+    if not learner.awaits_evaluation and learner.epsilon <= _core.EPSILON_MIN:
+        return "epsilon_floor"
+    return None
+
+
+def _attach_history(exc: BaseException, history: History) -> None:
+    """Gives an exception escaping ``learn`` the ``history`` of the run so far (and says so in
+    its notes), unless an inner ``learn`` already did."""
+    if getattr(exc, "history", None) is not None:
+        return
+    try:
+        exc.history = history  # type: ignore[attr-defined]
+    except AttributeError:  # an exception type with __slots__
+        return
+    if hasattr(exc, "add_note"):
+        exc.add_note(
+            f"ilqg_rs.learn: the run so far is in the exception's .history ({history.iterations} iterations, "
+            f"{history.rollouts} rollouts, best distance {history.best_distance:.6g} mm)"
+        )
 
 
 # ---------------------------------------------------------------- the steps before the loop
@@ -276,6 +341,24 @@ def bounds_from_environment(learner: _core.Learner, env: object) -> bool:
         return False
     learner.bounds = limits
     return True
+
+
+def defaults_from_environment(learner: _core.Learner, env: object, *, bounds: bool = True) -> None:
+    """Gives a learner the defaults its environment implies, before its first step: the
+    ``joint_limits`` as ``bounds`` (:func:`bounds_from_environment`, unless ``bounds=False``)
+    and, when its ``action_unit`` was not given, the environment's action units
+    (:func:`ilqg_rs.environment.action_units`: declared, or from the actions' range), in which
+    its exploration ``cov_ini``, ``bound_margin`` and ``reuse_width`` are measured.
+
+    Raises:
+        ValueError: the environment declares an ``action_unit`` that is not positive.
+    """
+    if not learner.action_unit_given and learner.iteration == 0 and not learner.awaits_evaluation:
+        units = action_units(env, learner.action_dim)
+        if units is not None:
+            learner.action_unit = units
+    if bounds:
+        bounds_from_environment(learner, env)
 
 
 def cost_settings(learner: _core.Learner, v: float | None, alpha: float | None) -> tuple[float, float]:
@@ -393,15 +476,25 @@ def _settings(learner: _core.Learner, v: float, alpha: float) -> dict[str, Any]:
         "seed": learner.seed,
         "v": v,
         "alpha": alpha,
+        "horizon_cost": _json_value(learner.horizon_cost),
+        "action_unit": [float(u) for u in learner.action_unit],
     }
+
+
+def _json_value(value: Any) -> Any:
+    """A setting as plain JSON (arrays as lists)."""
+    return value.tolist() if isinstance(value, np.ndarray) else value
 
 
 def _staying_at_start(
     env: Environment, learner: _core.Learner, start: np.ndarray, initial_distance: float
 ) -> Trajectories | None:
     """The noise-free rollout of commanding the start pose at every step, known without
-    moving; for the task model with the tool points ``(1, T+1, P, 3)``, so None when the
-    environment does not report them."""
+    moving where the action is the next state (``env.action_is_next_state``); for the task
+    model with the tool points ``(1, T+1, P, 3)``, so None when the environment does not report
+    them, or when the action is not the next state."""
+    if not (action_is_next_state(env) and learner.action_dim == learner.state_dim):
+        return None  # only a commanded start pose is known to keep the arm where it is
     horizon = learner.horizon
     tool_points = None
     if learner.cost_model == "task":
@@ -515,9 +608,14 @@ class _Run:
         measured = None  # a new measurement of the kept controller's distance, if any
         secant = (0, 0)
         if self.learner.step_rule == "line_search":
-            update, measured, evaluations = self.candidates(iteration)
-            measured, secant = self.secant_steps(iteration, measured)
-            evaluations += secant[0]
+            if self.learner.awaits_evaluation:
+                update, measured, evaluations = self.candidates(iteration)
+                measured, secant = self.secant_steps(iteration, measured)
+                evaluations += secant[0]
+            else:  # the step failed: no candidates, the controller and its distance stay
+                evaluations = 0
+        elif getattr(update, "failure", None) is not None:
+            evaluations = 0  # the controller stays: its distance is known
         else:
             measured, evaluations = self.evaluation(iteration), 1
         outcome = None
@@ -680,4 +778,5 @@ def _row(iteration: int, used: int, total: int, update: Any, distance: float, ba
         "spread": batch.spread(),
         "cost_r2": float(np.mean(update.cost_r2)) if update.cost_r2 else None,
         "message": update.message,
+        "failure": getattr(update, "failure", None),
     }

@@ -95,14 +95,15 @@ pub(super) fn solve_within_bounds(config: &Config, searches: &mut Searches, epsi
 /// Where the two do not meet, the envelope's box wins: it is the safety constraint.
 fn command_box(config: &Config, x: &[f64]) -> Vec<(f64, f64)> {
     let m = config.u0.len();
-    let margin = config.bound_margin;
+    let margins: Vec<f64> = config.action_units().iter().map(|u| config.bound_margin * u).collect();
     let mut boxes: Vec<(f64, f64)> = match &config.bounds {
-        Some((low, high)) => (0..m).map(|i| (low[i] + margin, high[i] - margin)).collect(),
+        Some((low, high)) => (0..m).map(|i| (low[i] + margins[i], high[i] - margins[i])).collect(),
         None => vec![(f64::NEG_INFINITY, f64::INFINITY); m],
     };
     let allowed = config.envelope.as_ref().and_then(|e| e.allowed(x).ok());
     if let Some(allowed) = allowed {
         for (i, (lo, hi)) in allowed.into_iter().enumerate() {
+            let margin = margins[i];
             if lo > hi {
                 continue; // no safe command from x at all: act() will refuse it
             }

@@ -68,11 +68,69 @@ impl Score {
             Score::Total => "total",
         }
     }
-    pub(crate) fn of(self, costs: &[f64]) -> f64 {
+    /// The score of one rollout's costs `c_0..c_T` under the objective's `weights` `(T+1,)`.
+    pub(crate) fn of(self, costs: &[f64], weights: &[f64]) -> f64 {
         match self {
             Score::Final => costs[costs.len() - 1],
-            Score::Total => costs.iter().sum(),
+            Score::Total => costs.iter().zip(weights).map(|(c, w)| c * w).sum(),
         }
+    }
+}
+
+/// How the measured costs `c_0..c_T` of a rollout make the objective `sum_t w_t c_t` that the
+/// fits model, the LQR step minimises and the line search scores (with [`Score::Total`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HorizonCost {
+    /// Only the end of the horizon counts (`w_T = 1`, the others 0): what success is judged by.
+    Final,
+    /// Every step counts alike (`w_t = 1`), the iLQG objective of the paper.
+    Sum,
+    /// Weights of the user's, `T+1` numbers `>= 0`, some positive after `t = 0` (`c_0` is the
+    /// fixed start's: its weight changes nothing).
+    Weights(Vec<f64>),
+}
+
+impl HorizonCost {
+    /// # Errors
+    /// `Invalid` for an unknown name.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "final" => Ok(HorizonCost::Final),
+            "sum" => Ok(HorizonCost::Sum),
+            other => Err(invalid("horizon_cost", format!("expected 'final', 'sum' or T+1 weights, got '{other}'"))),
+        }
+    }
+
+    /// States written before the setting existed minimised the sum.
+    fn legacy() -> Self {
+        HorizonCost::Sum
+    }
+
+    /// The weights `w_0..w_T` for a horizon `T`.
+    pub fn weights(&self, horizon: usize) -> Vec<f64> {
+        match self {
+            HorizonCost::Final => (0..=horizon).map(|t| if t == horizon { 1.0 } else { 0.0 }).collect(),
+            HorizonCost::Sum => vec![1.0; horizon + 1],
+            HorizonCost::Weights(w) => w.clone(),
+        }
+    }
+
+    fn validate(&self, horizon: usize) -> Result<()> {
+        let HorizonCost::Weights(w) = self else { return Ok(()) };
+        if w.len() != horizon + 1 {
+            return Err(invalid(
+                "horizon_cost",
+                format!("expected T+1 = {} weights (one per measured cost c_0..c_T), got {}", horizon + 1, w.len()),
+            ));
+        }
+        if w.iter().any(|v| !(v.is_finite() && *v >= 0.0)) || !w[1..].iter().any(|v| *v > 0.0) {
+            return Err(invalid(
+                "horizon_cost",
+                "expected finite weights >= 0, some positive after t = 0 (c_0 is the fixed start's)",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -122,13 +180,11 @@ impl TaskConfig {
 /// saves an iteration in the worst seeds).
 pub const SEARCH_FACTORS: [f64; 4] = [1.0, 0.25, 0.0625, 0.015625];
 
-/// The recommended settings of a cost model (measured on the iiwa, 20 seeds, README).
+/// The recommended settings of a cost model (measured on the iiwa, 20 seeds, README); the
+/// batch sizes follow the problem's sizes ([`recommended_batch`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recommended {
     pub horizon: usize,
-    pub n_samples: usize,
-    /// The batch size on noisy measurements.
-    pub noisy_n_samples: usize,
     pub search_factors: Vec<f64>,
     pub search_grow: f64,
     /// The sample-reuse strength (0: off).
@@ -137,37 +193,65 @@ pub struct Recommended {
     pub secant: bool,
 }
 
-/// The scalar fits need N >= 36 (their 36 parameters for n = 7) and do best at T = 3; the task
-/// model needs only N >= n + 1, so N = 8 at T = 1, with two candidates and fast regrowth of
-/// epsilon (each evaluation is a rollout, a quarter of its budget per iteration). Sample reuse
-/// is on for the task model and off for the scalar fits (their quadratic cost fit, from samples
-/// of other iterations, missed the tolerance more often). With reuse the noise-free rollout of
-/// the current controller is a sample of the next fit, so a task-model batch is 7 new rollouts
-/// and the fit has no spare degree of freedom: exact measurements need none (9 took 2 rollouts
-/// more in the median over 200 seeds of S and R), noisy ones take N = 9 (8 and 10 had worse
-/// worst cases). On noisy measurements the scalar fits take N = 60: with 40 samples their 36
-/// parameters leave 4 degrees of freedom, and near the target the fit follows the noise of the
-/// measured costs (the run stalls a few tenths of a millimetre away).
+/// The scalar fits do best at T = 3; the task model at T = 1, with two candidates and fast
+/// regrowth of epsilon (each evaluation is a rollout, a quarter of its budget per iteration).
+/// Sample reuse is on for the task model and off for the scalar fits (their quadratic cost fit,
+/// from samples of other iterations, missed the tolerance more often).
 pub fn recommended(cost_model: CostModel) -> Recommended {
     match cost_model {
         CostModel::State | CostModel::StateAction => Recommended {
             horizon: 3,
-            n_samples: 40,
-            noisy_n_samples: 60,
             search_factors: SEARCH_FACTORS.to_vec(),
             search_grow: 4.0,
             reuse: 0.0,
             secant: false,
         },
-        CostModel::Task => Recommended {
-            horizon: 1,
-            n_samples: 8,
-            noisy_n_samples: 9,
-            search_factors: vec![1.0, 0.25],
-            search_grow: 8.0,
-            reuse: 1.0,
-            secant: true,
-        },
+        CostModel::Task => {
+            Recommended { horizon: 1, search_factors: vec![1.0, 0.25], search_grow: 8.0, reuse: 1.0, secant: true }
+        }
+    }
+}
+
+/// The fewest samples the fits of a cost model are determined by, for `n` states, `m` actions
+/// and a horizon `T`: the dynamics regression of `x_{t+1}` on `[x_t; u_t; 1]` (at `t = 0` the
+/// start is fixed, so only `u_0` varies) and the cost model's own regression, the quadratic
+/// in `x` (1 + n + n(n+1)/2 parameters) or the tool points' linear one in `x` (n + 1).
+/// "state_action" chooses the ridge of its quadratic in `[x; u]` by cross-validation, which
+/// also serves a batch smaller than its parameters: only the dynamics bound it.
+pub fn minimum_batch(cost_model: CostModel, n: usize, m: usize, horizon: usize) -> usize {
+    let dynamics = if horizon > 1 { n + m + 1 } else { m + 1 };
+    let cost = match cost_model {
+        CostModel::State => quadratic_parameters(n),
+        CostModel::StateAction => 0,
+        CostModel::Task => n + 1,
+    };
+    dynamics.max(cost)
+}
+
+/// The parameters of a quadratic in `k` variables: `1 + k + k(k+1)/2`.
+fn quadratic_parameters(k: usize) -> usize {
+    1 + k + k * (k + 1) / 2
+}
+
+/// The recommended batch size: the fits' parameters and, for the scalar fits, a few degrees of
+/// freedom more (the "state" model's 36 parameters for the iiwa's 7 joints: N = 40;
+/// "state_action" counts its quadratic in `[x; u]`, 120 parameters there). Measured on the iiwa:
+/// with sample reuse the task model's fit has the current controller's noise-free rollout as
+/// one more sample, so its minimum of 8 leaves a batch of 7 new rollouts and needs no spare
+/// degree of freedom on exact measurements (9 took 2 rollouts more in the median over 200
+/// seeds of S and R); noisy measurements take one more (8 and 10 had worse worst cases). On
+/// noisy measurements the scalar fits take 5/3 of their parameters (60 for 36): with 4 degrees
+/// of freedom left near the target the fit follows the noise of the measured costs.
+pub fn recommended_batch(cost_model: CostModel, n: usize, m: usize, horizon: usize, noisy: bool) -> usize {
+    let mut minimum = minimum_batch(cost_model, n, m, horizon);
+    if cost_model == CostModel::StateAction {
+        minimum = minimum.max(quadratic_parameters(n + m));
+    }
+    match (cost_model, noisy) {
+        (CostModel::Task, false) => minimum,
+        (CostModel::Task, true) => minimum + 1,
+        (_, false) => minimum + 4,
+        (_, true) => (5 * minimum).div_ceil(3),
     }
 }
 
@@ -213,6 +297,13 @@ pub struct Config {
     pub search_grow: f64,
     /// Line search: what a noise-free rollout is scored by.
     pub score: Score,
+    /// The objective over the horizon: which measured costs count, and how much.
+    #[serde(default = "HorizonCost::legacy")]
+    pub horizon_cost: HorizonCost,
+    /// The unit of each action `(m,)` in which `cov_ini` (a variance), `bound_margin` and
+    /// `reuse_width` are given; `None`: 1 for every action (a degree for the iiwa's joints).
+    #[serde(default)]
+    pub action_unit: Option<Vec<f64>>,
     /// The task of the "task" cost model (required for it, ignored otherwise).
     pub task: Option<TaskConfig>,
     /// Action bounds `(low, high)`, each `(m,)`: every new controller's mean actions along the
@@ -271,15 +362,16 @@ impl Config {
     /// The method's defaults for the start state `x0` and a cost model: `u0 = x0`, the cost
     /// model's [`recommended`] horizon, batch size and line search, `cov_ini = 1`,
     /// `epsilon = 1e4`, the line search rule, a relative ridge of `1e-6`, the PSD projection,
-    /// no margin, scoring by the final cost, no task, bounds or envelope, a 1-unit bound margin
-    /// and seed 0.
+    /// no margin, the final cost as the objective and the score, no task, bounds or envelope,
+    /// unit actions, a 1-unit bound margin and seed 0.
     pub fn new(x0: DVector<f64>, cost_model: CostModel) -> Self {
         let defaults = recommended(cost_model);
+        let n = x0.len();
         Self {
             u0: x0.clone(),
             x0,
             horizon: defaults.horizon,
-            n_samples: defaults.n_samples,
+            n_samples: recommended_batch(cost_model, n, n, defaults.horizon, false),
             cov_ini: 1.0,
             epsilon_ini: 1e4,
             step_rule: StepRule::LineSearch,
@@ -290,6 +382,8 @@ impl Config {
             search_factors: defaults.search_factors,
             search_grow: defaults.search_grow,
             score: Score::Final,
+            horizon_cost: HorizonCost::Final,
+            action_unit: None,
             task: None,
             bounds: None,
             bound_margin: 1.0,
@@ -314,10 +408,26 @@ impl Config {
     /// Declares the measurements noisy (or exact); a recommended batch size follows them.
     pub fn set_noisy_measurements(&mut self, noisy: bool) {
         self.noisy_measurements = noisy;
+        self.resize_recommended_batch();
+    }
+
+    /// A recommended batch size follows the problem's sizes and the measurements (call after
+    /// changing `x0`, `u0`, the horizon or the cost model).
+    pub fn resize_recommended_batch(&mut self) {
         if self.n_samples_recommended {
-            let defaults = recommended(self.cost_model);
-            self.n_samples = if noisy { defaults.noisy_n_samples } else { defaults.n_samples };
+            let (n, m) = (self.x0.len(), self.u0.len());
+            self.n_samples = recommended_batch(self.cost_model, n, m, self.horizon, self.noisy_measurements);
         }
+    }
+
+    /// The unit of each action `(m,)` (see `action_unit`).
+    pub fn action_units(&self) -> Vec<f64> {
+        self.action_unit.clone().unwrap_or_else(|| vec![1.0; self.u0.len()])
+    }
+
+    /// The objective's weights `w_0..w_T` of the measured costs.
+    pub fn cost_weights(&self) -> Vec<f64> {
+        self.horizon_cost.weights(self.horizon)
     }
 
     /// Carries `envelope`; without bounds of their own, the mean commands then stay inside the
@@ -348,6 +458,28 @@ impl Config {
         let (n, m) = (self.x0.len(), self.u0.len());
         check_size("horizon", &[self.horizon, m * (n + 3 * m + 1) + 1])?;
         check_size("n_samples", &[self.n_samples, self.horizon, m])?;
+        let minimum = minimum_batch(self.cost_model, n, m, self.horizon);
+        if self.n_samples < minimum {
+            return Err(invalid(
+                "n_samples",
+                format!(
+                    "the '{}' model's fits for n = {n} states and m = {m} actions need at least {minimum} samples \
+                     per batch, got {} (leave n_samples=None for the recommended {})",
+                    self.cost_model.name(),
+                    self.n_samples,
+                    recommended_batch(self.cost_model, n, m, self.horizon, self.noisy_measurements)
+                ),
+            ));
+        }
+        self.horizon_cost.validate(self.horizon)?;
+        if let Some(unit) = &self.action_unit {
+            if unit.len() != m || unit.iter().any(|u| !(u.is_finite() && *u > 0.0)) {
+                return Err(invalid(
+                    "action_unit",
+                    format!("expected {m} finite units > 0 (one per action), got {unit:?}"),
+                ));
+            }
+        }
         check_positive("cov_ini", self.cov_ini)?;
         if self.cov_ini < MIN_COV_INI {
             return Err(invalid(
@@ -396,8 +528,17 @@ impl Config {
             check_finite("bounds", low)?;
             check_finite("bounds", high)?;
             check_non_negative("bound_margin", self.bound_margin)?;
-            if let Some(i) = (0..m).find(|&i| low[i] + self.bound_margin > high[i] - self.bound_margin) {
-                return Err(invalid("bounds", format!("low[{i}] + bound_margin exceeds high[{i}] - bound_margin")));
+            let units = self.action_units();
+            if let Some(i) =
+                (0..m).find(|&i| low[i] + self.bound_margin * units[i] > high[i] - self.bound_margin * units[i])
+            {
+                return Err(invalid(
+                    "bounds",
+                    format!(
+                        "low[{i}] + bound_margin exceeds high[{i}] - bound_margin (bound_margin = {} action units of {})",
+                        self.bound_margin, units[i]
+                    ),
+                ));
             }
         }
         check_non_negative("reuse", self.reuse)?;

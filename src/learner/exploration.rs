@@ -1,7 +1,7 @@
 //! The exploration after an accepted step: the maximum-entropy covariance `Q_uu^-1` of the
 //! backward pass, reset or floored where it would starve the next regressions.
 //!
-//! * "task" model: `S = cov_ini min(1, d / d_ref)^2 I` with `d` the reference's final distance
+//! * "task" model: `S = cov_ini min(1, d / d_ref)^2 U^2` (`U` the action units) with `d` the reference's final distance
 //!   (the maximum-entropy covariance collapses along the three task directions and the runs
 //!   stall), but `d` at least [`TOOL_NOISE_FLOOR`] times the tool points' measurement noise;
 //! * the scalar-cost models: every eigenvalue of `S_t` at least `(`[`STATE_NOISE_FLOOR`]` s)^2`,
@@ -11,7 +11,7 @@
 //! Without measurement noise both floors sit far below the exploration (the residuals are the
 //! linearisation's, of the order of the exploration squared) and change nothing.
 
-use nalgebra::{DMatrix, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
 use super::config::{Config, TaskConfig};
 use super::task::Reference;
@@ -31,7 +31,7 @@ pub(super) const RESET_FLOOR: f64 = 1e-12;
 /// How many standard deviations of the states' noise the exploration keeps in every direction.
 pub const STATE_NOISE_FLOOR: f64 = 10.0;
 
-/// `controller` with the task model's reset `S = cov_ini min(1, d / d_ref)^2 I` (see the module
+/// `controller` with the task model's reset `S = cov_ini min(1, d / d_ref)^2 U^2` (see the module
 /// documentation; `point_noise` in mm); `None` when the reset is disabled.
 ///
 /// # Errors
@@ -49,11 +49,12 @@ pub(super) fn reset_for_task(
     let distance = reference.final_distance(task).max(TOOL_NOISE_FLOOR * point_noise);
     let ratio = (distance / task.exploration_distance).min(1.0);
     let variance = (config.cov_ini * ratio * ratio).max(RESET_FLOOR * config.cov_ini);
-    let m = controller.action_dim();
+    let variances =
+        DVector::from_iterator(controller.action_dim(), config.action_units().iter().map(|u| variance * u * u));
     LinearGaussian::new(
         controller.gains.clone(),
         controller.offsets.clone(),
-        vec![DMatrix::identity(m, m) * variance; controller.horizon()],
+        vec![DMatrix::from_diagonal(&variances); controller.horizon()],
     )
     .map(Some)
 }

@@ -1,8 +1,11 @@
 //! The learning iteration as a state machine that sees only arrays, never an environment.
 //!
 //! Its rooms: [`config`] (the fixed settings, their defaults and checks), `bounded` (the
-//! KL-bounded step with the mean commands kept inside their box), `task` (the "task" cost
-//! model's reference rollout and exploration reset) and this file (the step rules).
+//! KL-bounded step with the mean commands kept inside their box), `objective` (the costs of
+//! the horizon's steps weighed into one objective), `task` (the "task" cost model's reference
+//! rollout), `exploration` (the exploration's reset and floor after a step), [`reuse`] (past
+//! samples in the fits), `secant` (the task model's steps between batches) and this file (the
+//! step rules).
 //!
 //! A driver alternates:
 //! 1. sample a batch of `N` noisy rollouts of [`Learner::controller`] (noise from
@@ -32,6 +35,7 @@
 //!   step is followed by secant steps (`secant`): single candidates on the last fit's model
 //!   corrected along each move, evaluated like the others, within the same iteration.
 
+use nalgebra::DVector;
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::de::Error as _;
@@ -50,12 +54,16 @@ use crate::validate::{check_finite, check_positive, check_result, check_size};
 mod bounded;
 pub mod config;
 mod exploration;
+mod objective;
 pub mod reuse;
 mod secant;
 mod task;
 
 use bounded::{solve_within_bounds, Searches};
-pub use config::{random_seed, recommended, Config, Recommended, Score, StepRule, TaskConfig, SEARCH_FACTORS};
+pub use config::{
+    minimum_batch, random_seed, recommended, recommended_batch, Config, HorizonCost, Recommended, Score, StepRule,
+    TaskConfig, SEARCH_FACTORS,
+};
 use reuse::{Merged, PastBatch};
 use secant::{Anchor, SecantModel};
 pub use secant::{SECANT_RETRY, SECANT_SHORTFALLS, SECANT_SHRINK};
@@ -76,6 +84,10 @@ const WEIGHT_SLACK: f64 = 1e-2;
 /// 0.1 mm in 79 of 80 runs instead of 75, all but that one confirmed; 1/2 is worse; the task
 /// model's own candidates never shrink it more than this.
 pub const NOISY_SHRINK: f64 = 0.25;
+
+/// A driver ends a run after this many steps in a row that failed on their batch's numbers
+/// ([`Learner::failed_steps`]): new batches did not mend the fits.
+pub const MAX_FAILED_STEPS: usize = 3;
 
 /// One candidate of the line search.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -171,6 +183,8 @@ pub struct Update {
     /// R² of each per-step cost fit of this iteration's batch.
     pub cost_r2: Vec<f64>,
     pub message: String,
+    /// Why the step failed (a fit or the eta search), when it did: the iteration was rejected.
+    pub failure: Option<String>,
 }
 
 /// The iteration state: controller, epsilon, eta and what the step rule needs to remember.
@@ -203,6 +217,9 @@ pub struct Learner {
     /// [`reuse::MEMORY`] batches' worth of samples).
     #[serde(default)]
     past: Vec<PastBatch>,
+    /// Steps in a row that failed on their batch's numbers ([`Learner::tell`]).
+    #[serde(default)]
+    failed_steps: usize,
 }
 
 impl Learner {
@@ -210,9 +227,10 @@ impl Learner {
     ///
     /// # Errors
     /// `Invalid` for out-of-range settings.
-    pub fn new(config: Config) -> Result<Self> {
+    pub fn new(mut config: Config) -> Result<Self> {
+        config.resize_recommended_batch();
         config.validate()?;
-        let controller = LinearGaussian::initial(config.horizon, config.x0.len(), &config.u0, config.cov_ini)?;
+        let controller = initial_controller(&config)?;
         Ok(Self {
             epsilon: config.epsilon_ini,
             config,
@@ -227,6 +245,7 @@ impl Learner {
             reference: None,
             rollouts: 0,
             past: Vec::new(),
+            failed_steps: 0,
         })
     }
 
@@ -298,11 +317,22 @@ impl Learner {
                 got: batch.n_samples,
             });
         }
+        if let Some(points) = tool_points {
+            check_finite("tool_points", points)?;
+        }
         let update = match self.config.step_rule {
             StepRule::Paper => self.tell_paper(batch, tool_points, &past_weights),
             StepRule::Gps => self.tell_gps(batch, tool_points, &past_weights),
             StepRule::LineSearch => self.tell_line_search(batch, tool_points, &past_weights),
-        }?;
+        };
+        let update = match update {
+            Ok(update) => {
+                self.failed_steps = 0;
+                update
+            }
+            Err(error) if is_step_failure(&error) => self.fail_step(batch, &error)?,
+            Err(error) => return Err(error),
+        };
         if self.config.reuse > 0.0 {
             let points = tool_points.filter(|_| self.config.cost_model == CostModel::Task);
             self.remember(PastBatch::of(batch, points, true));
@@ -424,7 +454,13 @@ impl Learner {
         if !self.reusing() {
             return Vec::new();
         }
-        reuse::weights(&self.past, &self.controller, self.config.reuse, self.config.reuse_width)
+        reuse::weights(
+            &self.past,
+            &self.controller,
+            self.config.reuse,
+            self.config.reuse_width,
+            &self.config.action_units(),
+        )
     }
 
     /// How many new samples the next batch needs: `n_samples`, less the whole part of the
@@ -460,7 +496,14 @@ impl Learner {
         self.fit_batch(batch, tool_points)
     }
 
+    /// The fits of the batch, their costs weighed by the objective over the horizon.
     fn fit_batch(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
+        let mut fitted = self.fit_measured(batch, tool_points)?;
+        objective::weigh(&mut fitted.model, self.config.cost_model, &self.config.cost_weights());
+        Ok(fitted)
+    }
+
+    fn fit_measured(&self, batch: &Batch, tool_points: Option<&[f64]>) -> Result<Fit> {
         match (&self.config.task, tool_points) {
             (Some(task), Some(points)) if self.config.cost_model == CostModel::Task => {
                 let data = TaskData {
@@ -484,7 +527,7 @@ impl Learner {
     }
 
     fn tell_paper(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost()?;
+        let batch_cost = objective::mean_cost(batch, &self.config.cost_weights())?;
         let epsilon_before = self.epsilon;
         if let Some(acc) = self.accepted.as_ref().filter(|a| batch_cost > a.batch_cost) {
             // The controller that sampled this batch is worse: recompute from the accepted batch.
@@ -509,7 +552,7 @@ impl Learner {
     }
 
     fn tell_gps(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost()?;
+        let batch_cost = objective::mean_cost(batch, &self.config.cost_weights())?;
         let mut message = String::new();
         if let Some(mem) = &self.gps {
             let predicted = expected_cost(&mem.model, &mem.sampler)? - expected_cost(&mem.model, &mem.proposed)?;
@@ -534,7 +577,7 @@ impl Learner {
     }
 
     fn tell_line_search(&mut self, batch: &Batch, tool_points: Option<&[f64]>, past_weights: &[f64]) -> Result<Update> {
-        let batch_cost = batch.mean_total_cost()?;
+        let batch_cost = objective::mean_cost(batch, &self.config.cost_weights())?;
         let fitted = self.fit(batch, tool_points, past_weights)?;
         let mut epsilons = Vec::with_capacity(self.config.search_factors.len() + 1);
         if self.epsilon < self.config.epsilon_ini && self.config.search_grow > 1.0 {
@@ -571,9 +614,41 @@ impl Learner {
             selected: None,
             cost_r2: fitted.cost_r2,
             message: format!("{} candidates to evaluate", pending.candidates.len() + pending.with_baseline as usize),
+            failure: None,
         };
         self.pending = Some(pending);
         Ok(update)
+    }
+
+    /// A step that failed on the batch's numbers (a fit or the eta search): the iteration ends
+    /// rejected with the reason, the controller and epsilon stay, the batch counts (and joins
+    /// the reuse memory); the next batch tries again.
+    ///
+    /// # Errors
+    /// `Overflow` when the batch's mean cost overflows float64.
+    fn fail_step(&mut self, batch: &Batch, error: &CoreError) -> Result<Update> {
+        let batch_cost = objective::mean_cost(batch, &self.config.cost_weights())?;
+        self.iteration += 1;
+        self.rollouts += batch.n_samples;
+        self.failed_steps += 1;
+        Ok(Update {
+            iteration: self.iteration,
+            step_rule: self.config.step_rule,
+            accepted: Some(false),
+            epsilon: self.epsilon,
+            next_epsilon: self.epsilon,
+            eta: self.eta.unwrap_or(0.0),
+            kl: 0.0,
+            batch_cost,
+            noise_free_cost: self.baseline_cost,
+            rollouts: batch.n_samples,
+            candidate_epsilons: Vec::new(),
+            candidate_costs: Vec::new(),
+            selected: None,
+            cost_r2: Vec::new(),
+            message: format!("step failed, the controller is kept: {error}"),
+            failure: Some(error.to_string()),
+        })
     }
 
     /// The line search's candidates on `model` from the current controller, one per epsilon
@@ -621,8 +696,9 @@ impl Learner {
             return Err(e);
         }
         let width = self.config.horizon + 1;
+        let weights = self.config.cost_weights();
         let samples = self.evaluated_samples(&pending, costs, count, rollouts);
-        let totals: Vec<f64> = costs.chunks(width).map(|row| self.config.score.of(row)).collect();
+        let totals: Vec<f64> = costs.chunks(width).map(|row| self.config.score.of(row, &weights)).collect();
         let (baseline, evaluated) = if pending.with_baseline {
             (totals[0], &totals[1..])
         } else {
@@ -781,6 +857,7 @@ impl Learner {
             selected: kept_row,
             cost_r2: pending.cost_r2,
             message,
+            failure: None,
         })
     }
 
@@ -792,6 +869,7 @@ impl Learner {
             return Err(CoreError::Protocol { message: "evaluation_complete: no candidates await evaluation".into() });
         };
         let width = self.config.horizon + 1;
+        let weights = self.config.cost_weights();
         let total = pending.candidates.len() + pending.with_baseline as usize;
         if costs.len() != count * width || count > total {
             return Err(shape_error(
@@ -801,11 +879,11 @@ impl Learner {
             ));
         }
         check_finite("costs", costs)?;
-        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row)))?;
+        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row, &weights)))?;
         if count == total {
             return Ok(true);
         }
-        let scores: Vec<f64> = costs.chunks(width).map(|row| self.config.score.of(row)).collect();
+        let scores: Vec<f64> = costs.chunks(width).map(|row| self.config.score.of(row, &weights)).collect();
         let (baseline, evaluated) = match (pending.with_baseline, self.baseline_cost) {
             (true, _) if scores.is_empty() => return Ok(false),
             (true, _) => (scores[0], &scores[1..]),
@@ -826,6 +904,7 @@ impl Learner {
         rollouts: Option<(&[f64], &[f64])>,
     ) -> Result<()> {
         let width = self.config.horizon + 1;
+        let weights = self.config.cost_weights();
         let total = pending.candidates.len() + pending.with_baseline as usize;
         let needed = 1 + pending.with_baseline as usize;
         if count < needed.min(total) || count > total || costs.len() != count * width {
@@ -833,7 +912,7 @@ impl Learner {
             return Err(shape_error("costs", expected, format!("{} values for C = {count}", costs.len())));
         }
         check_finite("costs", costs)?;
-        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row)))?;
+        check_result("costs", costs.chunks(width).map(|row| self.config.score.of(row, &weights)))?;
         if let Some(task) = self.config.task_model() {
             let Some((states, points)) = rollouts else {
                 return Err(invalid(
@@ -894,6 +973,7 @@ impl Learner {
             selected: None,
             cost_r2,
             message,
+            failure: None,
         }
     }
 }
@@ -934,6 +1014,10 @@ impl Learner {
     /// Noise-free rollout of the current controller ("task" model with the line search).
     pub fn reference(&self) -> Option<&Reference> {
         self.reference.as_ref()
+    }
+    /// Steps in a row that failed on their batch's numbers (0 after a step that did not).
+    pub fn failed_steps(&self) -> usize {
+        self.failed_steps
     }
     /// Whether line search candidates await [`Learner::evaluate`].
     pub fn awaits_evaluation(&self) -> bool {
@@ -981,6 +1065,47 @@ impl Learner {
             });
         }
         self.baseline_cost = None;
+        Ok(())
+    }
+
+    /// Sets the action units (`None`: 1 each) of a learner that has taken no step yet: its
+    /// initial controller explores with `cov_ini` times their squares.
+    ///
+    /// # Errors
+    /// `Protocol` after the first `tell`, `Invalid` for units that are not `m` positive numbers.
+    pub fn set_action_unit(&mut self, unit: Option<Vec<f64>>) -> Result<()> {
+        self.before_first_step("action_unit")?;
+        let mut config = self.config.clone();
+        config.action_unit = unit;
+        config.validate()?;
+        self.controller = initial_controller(&config)?;
+        self.config = config;
+        Ok(())
+    }
+
+    /// Sets the objective over the horizon of a learner that has taken no step yet; the line
+    /// search's score follows it (the final cost for [`HorizonCost::Final`], else the weighted
+    /// total).
+    ///
+    /// # Errors
+    /// `Protocol` after the first `tell`, `Invalid` for weights that are not `T+1` numbers
+    /// `>= 0` with some positive after `t = 0`.
+    pub fn set_horizon_cost(&mut self, horizon_cost: HorizonCost) -> Result<()> {
+        self.before_first_step("horizon_cost")?;
+        let mut config = self.config.clone();
+        config.score = if horizon_cost == HorizonCost::Final { Score::Final } else { Score::Total };
+        config.horizon_cost = horizon_cost;
+        config.validate()?;
+        self.config = config;
+        Ok(())
+    }
+
+    fn before_first_step(&self, what: &str) -> Result<()> {
+        if self.iteration > 0 || self.pending.is_some() {
+            return Err(CoreError::Protocol {
+                message: format!("{what}: can be changed only before the first tell (the learner has taken steps)"),
+            });
+        }
         Ok(())
     }
 
@@ -1149,6 +1274,27 @@ impl<'de> Deserialize<'de> for Learner {
 }
 
 /// SplitMix64 of `(seed, index)`: independent streams for each noise draw.
+/// The method's initial controller: `K = 0`, `k = u0`, `S = cov_ini U^2` (`U` the action units).
+fn initial_controller(config: &Config) -> Result<LinearGaussian> {
+    let variances =
+        DVector::from_iterator(config.u0.len(), config.action_units().iter().map(|u| config.cov_ini * u * u));
+    LinearGaussian::initial_diagonal(config.horizon, config.x0.len(), &config.u0, &variances)
+}
+
+/// Whether an error of a step is a failure of the method on a batch it accepted (the eta search,
+/// a covariance that is not positive definite, a fit short of samples), which rejects the
+/// iteration, rather than a batch that cannot be one (no exploration, values that overflow)
+/// or misuse, which the caller must hear of, the learner unchanged.
+fn is_step_failure(error: &CoreError) -> bool {
+    matches!(
+        error,
+        CoreError::NotPositiveDefinite { .. }
+            | CoreError::EtaSearch { .. }
+            | CoreError::BadCovariance { .. }
+            | CoreError::TooFewSamples { .. }
+    )
+}
+
 fn mix(seed: u64, index: u64) -> u64 {
     let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15);
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -1209,6 +1355,8 @@ mod tests {
             search_factors: SEARCH_FACTORS.to_vec(),
             search_grow: 4.0,
             score: Score::Final,
+            horizon_cost: HorizonCost::Final,
+            action_unit: None,
             task: None,
             bounds: None,
             bound_margin: 1.0,

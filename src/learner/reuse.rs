@@ -107,7 +107,7 @@ pub fn fits(past: &[PastBatch], capacity: usize) -> bool {
 }
 
 /// The kernel weight of every sample of `past` (in order) under `controller`.
-pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, width: f64) -> Vec<f64> {
+pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, width: f64, units: &[f64]) -> Vec<f64> {
     let (horizon, n, m) = (controller.horizon(), controller.state_dim(), controller.action_dim());
     let mut mean = vec![0.0; m];
     let mut out = Vec::with_capacity(past.iter().map(|p| p.n_samples).sum());
@@ -119,7 +119,13 @@ pub fn weights(past: &[PastBatch], controller: &LinearGaussian, strength: f64, w
                 let u = &batch.actions[(i * horizon + t) * m..][..m];
                 // The stored controller carries no envelope: this is `K_t x + k_t`.
                 controller.act_into(t, x, None, &mut mean);
-                rho += u.iter().zip(&mean).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+                // In action units: the kernel's width is one for every action.
+                rho += u
+                    .iter()
+                    .zip(&mean)
+                    .zip(units)
+                    .map(|((a, b), unit)| ((a - b) / unit) * ((a - b) / unit))
+                    .sum::<f64>();
             }
             rho /= horizon as f64;
             let w = strength * (-rho / (2.0 * width * width)).exp();

@@ -76,6 +76,7 @@ impl SecantModel {
         let mut model = self.model.clone();
         let mut jacobians = self.jacobians.clone();
         let target = DVector::from_column_slice(&task.targets);
+        let weights = config.cost_weights();
         for (t, jacobian) in jacobians.iter_mut().enumerate() {
             // Dynamics x_{t+1} = F z_t + f, corrected along the move and through the anchor, in the
             // columns the fit kept: a start that differs between the two rollouts (the arm
@@ -96,6 +97,8 @@ impl SecantModel {
             broyden(jacobian, &dx, &dp)?;
             let (hessian, linear) =
                 task_step_cost(jacobian, &state(anchor, t + 1), &points(anchor, t + 1), &target, task.v, task.alpha);
+            // Weighed as the fit's are (the objective over the horizon).
+            let (hessian, linear) = (hessian * weights[t + 1], linear * weights[t + 1]);
             if t + 1 == horizon {
                 model.final_xx = hessian;
                 model.final_x = linear;

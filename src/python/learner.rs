@@ -15,7 +15,7 @@ use super::convert::{
 };
 use super::envelope::PySafetyEnvelope;
 use super::errors::detach;
-use crate::learner::{random_seed, Config, Learner, Score, StepRule, TaskConfig, Update};
+use crate::learner::{random_seed, Config, HorizonCost, Learner, Score, StepRule, TaskConfig, Update};
 use crate::regression::CostModel;
 
 /// The record of one learning iteration.
@@ -101,6 +101,11 @@ impl PyUpdate {
     fn message(&self) -> &str {
         &self.inner.message
     }
+    /// Why the step failed (a fit or the eta search; the iteration was rejected), or None.
+    #[getter]
+    fn failure(&self) -> Option<&str> {
+        self.inner.failure.as_deref()
+    }
 
     /// The fields as a dict (for pandas).
     fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -134,10 +139,10 @@ impl PyLearner {
     #[pyo3(signature = (
         x0, horizon = None, n_samples = None, cov_ini = 1.0, epsilon = 1e4, step_rule = "line_search",
         cost_model = "state", seed = None, u0 = None, ridge = 1e-6, psd = true, margin = 0.0,
-        line_search_factors = None, line_search_grow = None, score = "final", targets = None,
+        line_search_factors = None, line_search_grow = None, score = None, targets = None,
         v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
         bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None,
-        noisy_measurements = false, secant = None
+        noisy_measurements = false, secant = None, horizon_cost = None, action_unit = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -155,7 +160,7 @@ impl PyLearner {
         margin: f64,
         line_search_factors: Option<Vec<f64>>,
         line_search_grow: Option<f64>,
-        score: &str,
+        score: Option<&str>,
         targets: Option<&Bound<'_, PyAny>>,
         v: f64,
         alpha: f64,
@@ -168,6 +173,8 @@ impl PyLearner {
         min_samples: Option<&Bound<'_, PyAny>>,
         noisy_measurements: bool,
         secant: Option<bool>,
+        horizon_cost: Option<&Bound<'_, PyAny>>,
+        action_unit: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -195,7 +202,18 @@ impl PyLearner {
         if let Some(grow) = line_search_grow {
             config.search_grow = grow;
         }
-        config.score = Score::parse(score)?;
+        if let Some(h) = horizon_cost {
+            config.horizon_cost = horizon_cost_arg(h)?;
+        }
+        // The line search scores what the objective counts, unless told otherwise.
+        config.score = match (score, &config.horizon_cost) {
+            (Some(name), _) => Score::parse(name)?,
+            (None, HorizonCost::Final) => Score::Final,
+            (None, _) => Score::Total,
+        };
+        if let Some(unit) = action_unit {
+            config.action_unit = Some(action_unit_arg(unit, config.u0.len())?);
+        }
         if let Some(t) = targets {
             let targets = points_arg("targets", t, &["P", "3"], &[None, Some(3)])?;
             config.task = Some(TaskConfig { v, alpha, exploration_distance, ..TaskConfig::new(targets) });
@@ -341,6 +359,48 @@ impl PyLearner {
     #[getter]
     fn score(&self, py: Python<'_>) -> &'static str {
         self.config(py, |c| c.score.name())
+    }
+    /// The objective over the horizon: ``"final"``, ``"sum"`` or the weights (T+1,); settable
+    /// before the first ``tell``.
+    #[getter]
+    fn horizon_cost<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        match self.config(py, |c| c.horizon_cost.clone()) {
+            HorizonCost::Final => Ok(pyo3::types::PyString::new(py, "final").into_any()),
+            HorizonCost::Sum => Ok(pyo3::types::PyString::new(py, "sum").into_any()),
+            HorizonCost::Weights(w) => Ok(vector_array(py, &w)),
+        }
+    }
+    #[setter]
+    fn set_horizon_cost(&self, py: Python<'_>, horizon_cost: &Bound<'_, PyAny>) -> PyResult<()> {
+        let horizon_cost = horizon_cost_arg(horizon_cost)?;
+        Ok(self.lock(py).set_horizon_cost(horizon_cost)?)
+    }
+    /// The weights (T+1,) of the measured costs c_0..c_T in the objective.
+    #[getter]
+    fn cost_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_array(py, &self.config(py, Config::cost_weights))
+    }
+    /// The unit of each action (m,) in which cov_ini, bound_margin and reuse_width are given;
+    /// settable (None: 1 each) before the first ``tell``.
+    #[getter]
+    fn action_unit<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        vector_array(py, &self.config(py, Config::action_units))
+    }
+    #[setter]
+    fn set_action_unit(&self, py: Python<'_>, unit: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let mut learner = self.lock(py);
+        let unit = unit.map(|u| action_unit_arg(u, learner.action_dim())).transpose()?;
+        Ok(learner.set_action_unit(unit)?)
+    }
+    /// Whether the action units were given (or set), rather than the default of 1 each.
+    #[getter]
+    fn action_unit_given(&self, py: Python<'_>) -> bool {
+        self.config(py, |c| c.action_unit.is_some())
+    }
+    /// Steps in a row that failed on their batch's numbers (a fit or the eta search).
+    #[getter]
+    fn failed_steps(&self, py: Python<'_>) -> usize {
+        self.lock(py).failed_steps()
     }
     /// Target points (P, 3) of the "task" model, or None.
     #[getter]
@@ -632,4 +692,21 @@ fn rollouts_arg(
         _ => None,
     };
     Ok((batch, points))
+}
+
+/// ``"final"``, ``"sum"`` or a sequence of T+1 weights.
+fn horizon_cost_arg(obj: &Bound<'_, PyAny>) -> PyResult<HorizonCost> {
+    if let Ok(name) = obj.extract::<String>() {
+        return Ok(HorizonCost::parse(&name)?);
+    }
+    let weights = vector_arg("horizon_cost", obj, None)?;
+    Ok(HorizonCost::Weights(weights.as_slice().to_vec()))
+}
+
+/// One unit for every action (a number) or one each (m,).
+fn action_unit_arg(obj: &Bound<'_, PyAny>, m: usize) -> PyResult<Vec<f64>> {
+    if let Ok(unit) = obj.extract::<f64>() {
+        return Ok(vec![unit; m]);
+    }
+    Ok(vector_arg("action_unit", obj, Some(m))?.as_slice().to_vec())
 }

@@ -37,6 +37,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("EtaSearchError", m.py().get_type::<EtaSearchError>())?;
     m.add("EnvelopeViolation", m.py().get_type::<EnvelopeViolation>())?;
     m.add("ETA_MIN", crate::eta::ETA_MIN)?;
+    m.add("MAX_FAILED_STEPS", crate::learner::MAX_FAILED_STEPS)?;
     m.add("ETA_MAX", crate::eta::ETA_MAX)?;
     m.add("EPSILON_MIN", crate::eta::KL_NOISE)?;
     m.add("DEFAULT_V", crate::DEFAULT_V)?;

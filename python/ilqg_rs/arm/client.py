@@ -237,6 +237,10 @@ class KstArm:
         if self.model.state_dim != _N_JOINTS:
             raise ValueError(f"model_path: the KST protocol drives 7 joints, the model has {self.model.state_dim}")
         self.state_dim = self.action_dim = _N_JOINTS
+        #: Joint targets in, joints out (a commanded start keeps the arm there); a degree is the
+        #: unit of the learner's exploration and margins.
+        self.action_is_next_state = True
+        self.action_unit = 1.0
         #: (7, 2) degrees, the model's joint limits.
         self.joint_limits = self.model.joint_limits.copy()
         self.target = self.model.target.copy()

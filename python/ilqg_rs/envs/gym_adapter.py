@@ -13,13 +13,14 @@
 * ``joint_limits`` are the action space's bounds (in the learner's units), which ``learn``
   hands to a learner without ``bounds``.
 
-Units: the learner explores with a standard deviation of ``sqrt(cov_ini)`` per action, one by
-default: one degree for the bundled iiwa, one radian (57 degrees) for a Gymnasium arm whose
-actions are radians. ``action_scale`` converts: the learner's action is ``action_scale`` times
-the Gymnasium action (``180 / np.pi`` lets the learner work in degrees).
-``observation_scale`` does the same for the states (``learn``'s ``start_tolerance`` and the
-exploration floors are in the state's units). Without an ``action_scale`` the wrapper warns
-when that default exploration would span more than a tenth of the action range.
+Units: the learner explores with a standard deviation of ``sqrt(cov_ini)`` action units per
+action, and ``learn`` takes an action's unit from its range (1/240 of it,
+``ilqg_rs.environment.ACTION_RANGE_UNITS``: a degree of a joint with a range of ±120°), so the
+defaults fit radians, degrees or torques alike. ``action_scale`` converts: the learner's action
+is ``action_scale`` times the Gymnasium action (``180 / np.pi`` lets the learner work in
+degrees). ``observation_scale`` does the same for the states (``learn``'s ``start_tolerance``
+is in the state's units). An unbounded action space has no range: give the learner an
+``action_unit`` then.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from __future__ import annotations
 import collections
 import math
 import numbers
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -65,12 +65,13 @@ class GymnasiumEnvironment:
         *,
         distance: Callable[[Any], float] | None,
         reward_scale: float,
-        action_scale: float | None,
+        action_scale: float,
         observation_scale: float,
         reset_seed: int | None,
         start_distance: float | None,
         tool_points: Callable[[Any], Any] | None,
         exact_measurements: bool,
+        action_is_next_state: bool,
     ):
         import gymnasium
         from gymnasium import spaces
@@ -92,12 +93,15 @@ class GymnasiumEnvironment:
             raise ValueError(f"reset_seed: expected an integer or None, got {reset_seed!r}")
         if not isinstance(exact_measurements, bool):
             raise ValueError(f"exact_measurements: expected True or False, got {exact_measurements!r}")
+        if not isinstance(action_is_next_state, bool):
+            raise ValueError(f"action_is_next_state: expected True or False, got {action_is_next_state!r}")
         self.env = env
         self.reward_scale = _positive_scale("reward_scale", reward_scale)
         self.observation_scale = _positive_scale("observation_scale", observation_scale)
-        self.action_scale = 1.0 if action_scale is None else _positive_scale("action_scale", action_scale)
+        self.action_scale = _positive_scale("action_scale", action_scale)
         self.reset_seed = None if reset_seed is None else int(reset_seed)
         self.exact_measurements = exact_measurements
+        self.action_is_next_state = action_is_next_state
         self._distance = distance
         self._tool_points = tool_points
         self._space = env.observation_space
@@ -106,8 +110,6 @@ class GymnasiumEnvironment:
         low = np.asarray(env.action_space.low, dtype=np.float64).reshape(-1) * self.action_scale
         high = np.asarray(env.action_space.high, dtype=np.float64).reshape(-1) * self.action_scale
         self.joint_limits = np.column_stack([low, high])
-        if action_scale is None:
-            _warn_about_units(self.joint_limits)
         self._remembered: collections.OrderedDict[bytes, tuple[Any, float | None]] = collections.OrderedDict()
         self._steps = 0
         observation, info = env.reset(seed=self.reset_seed)
@@ -228,31 +230,18 @@ class GymnasiumEnvironment:
         return spaces.unflatten(self._space, x / self.observation_scale), None
 
 
-def _warn_about_units(limits: np.ndarray) -> None:
-    width = limits[:, 1] - limits[:, 0]
-    finite = np.isfinite(width)
-    if np.any(finite) and np.min(width[finite]) < 10.0:
-        warnings.warn(
-            f"env: the default exploration (a standard deviation of 1 per action, cov_ini = 1) spans more than a "
-            f"tenth of the narrowest action range ({np.min(width[finite]):.3g}); if the actions are radians, pass "
-            "action_scale=180 / np.pi (the learner then works in degrees), else a smaller cov_ini or an "
-            "action_scale of your own",
-            UserWarning,
-            stacklevel=3,
-        )
-
-
 def from_gymnasium(
     env: Any,
     *,
     distance: Callable[[Any], float] | None = None,
     reward_scale: float = 1.0,
-    action_scale: float | None = None,
+    action_scale: float = 1.0,
     observation_scale: float = 1.0,
     reset_seed: int | None = 0,
     start_distance: float | None = None,
     tool_points: Callable[[Any], Any] | None = None,
     exact_measurements: bool = False,
+    action_is_next_state: bool = False,
 ) -> GymnasiumEnvironment:
     """Wraps a ``gymnasium.Env`` with a ``Box`` action space for :func:`ilqg_rs.learn`.
 
@@ -264,8 +253,8 @@ def from_gymnasium(
             ``reset()``'s ``info["distance"]``).
         reward_scale: mm per unit of ``-reward`` (1000 when the reward is minus metres).
         action_scale: the learner's units per Gymnasium action unit (``180 / np.pi``: the
-            learner works in degrees, Gymnasium receives radians). None: 1, with a warning
-            when the default exploration is wide for the action space.
+            learner works in degrees, Gymnasium receives radians; default 1). The learner's
+            defaults follow the action range whatever the units.
         observation_scale: the same for the states (``180 / np.pi`` for joint angles in radians).
         reset_seed: the seed of every ``reset``, so that every rollout starts from the same
             state (None: Gymnasium's own, only for environments whose start is fixed).
@@ -273,6 +262,9 @@ def from_gymnasium(
         tool_points: ``tool_points(observation) -> (P, 3)`` mm, for ``Learner(cost_model="task")``.
         exact_measurements: True when every observation is exact (a deterministic simulation):
             ``learn`` then confirms a success from one noise-free rollout.
+        action_is_next_state: True when the action is the observation to go to (joint targets
+            of a position-controlled arm observed by its joints, in the same scaled units):
+            ``learn`` then knows the start pose's rollout without running it.
 
     Returns:
         a :class:`GymnasiumEnvironment`; its ``x0`` is the learner's start state. When the
@@ -298,4 +290,5 @@ def from_gymnasium(
         start_distance=start_distance,
         tool_points=tool_points,
         exact_measurements=exact_measurements,
+        action_is_next_state=action_is_next_state,
     )

@@ -296,6 +296,11 @@ class IiwaPositioning:
         n = len(joint_names)
         self.state_dim = n
         self.action_dim = n
+        #: The action is the joint target, the state the joints reached: commanding the start
+        #: keeps the arm there.
+        self.action_is_next_state = True
+        #: The unit of the learner's exploration and margins: a degree per joint.
+        self.action_unit = 1.0
         limited = self.model.jnt_limited[self._joint_ids].astype(bool)
         #: (n, 2) joint limits in degrees, from the model (infinite for unlimited joints).
         self.joint_limits = np.where(
