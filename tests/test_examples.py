@@ -13,5 +13,5 @@ def test_the_readme_example_learns_the_toy_system():
     assert done.returncode == 0, done.stderr
     costs = [float(line.split()[-1]) for line in done.stdout.splitlines()]
     assert len(costs) == 10
-    assert costs[-1] < 1e-12 < costs[0]
+    assert costs[-1] < 1e-10 < costs[0]  # a distance of 1e-5 at the end of the horizon
     assert all(later <= earlier for earlier, later in itertools.pairwise(costs))

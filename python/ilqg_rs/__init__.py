@@ -33,6 +33,8 @@ from ilqg_rs._core import (
 )
 from ilqg_rs.environment import (
     BatchedRollouts,
+    DeclaresActionIsNextState,
+    DeclaresActionUnit,
     DeclaresExactMeasurements,
     Environment,
     HasJointLimits,
@@ -53,6 +55,8 @@ __all__ = [
     "ETA_MIN",
     "MAX_FAILED_STEPS",
     "BatchedRollouts",
+    "DeclaresActionIsNextState",
+    "DeclaresActionUnit",
     "DeclaresExactMeasurements",
     "EnvelopeViolation",
     "Environment",
