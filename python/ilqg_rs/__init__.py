@@ -80,6 +80,17 @@ __all__ = [
 ]
 
 
+def _register_with_gymnasium() -> None:
+    """``gymnasium.make("ilqg_rs/IiwaPositioning-v0")`` after ``import ilqg_rs``, when Gymnasium
+    is installed (:mod:`ilqg_rs.envs.gym_env`); nothing without it."""
+    from ilqg_rs._gym_registration import register
+
+    register()
+
+
+_register_with_gymnasium()
+
+
 def _version() -> str:
     """The installed distribution's version (Cargo.toml's, through maturin): one place."""
     from importlib import metadata

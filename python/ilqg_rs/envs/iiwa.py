@@ -397,6 +397,18 @@ class IiwaPositioning:
         repeated noise-free rollout then reports the same numbers."""
         return self._noise.exact
 
+    def seed_noise(self, seed: int | None) -> None:
+        """Draw the measurement noise from here on from a generator seeded with ``seed`` (None:
+        fresh entropy), as a new environment with ``noise_seed=seed`` would. Nothing else
+        changes (the arm stays where it is); without a noise model nothing is drawn anyway.
+
+        Raises:
+            ValueError: ``seed`` is not an integer >= 0 or None.
+        """
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
+            raise ValueError(f"seed: expected an integer >= 0 or None, got {seed!r}")
+        self._noise = NoiseSource(self.noise, None if seed is None else int(seed))
+
     @property
     def true_state(self) -> np.ndarray:
         """The joint angles (n,) degrees the arm is at (the truth behind the last report)."""
