@@ -2,14 +2,18 @@
 
 Joint angles in degrees, positions and distances in millimetres (see :mod:`.iiwa`); measurement
 models in :mod:`.noise`; any Gymnasium environment through :func:`from_gymnasium`
-(:mod:`.gym_adapter`, needs ``gymnasium``).
+(:mod:`.gym_adapter`, needs ``gymnasium``); the bundled task as a registered Gymnasium environment
+in :mod:`.gym_env` (needs ``gymnasium``); two other arms' MJCF files in :mod:`.arm_models`.
 """
 
+from .arm_models import ARM_MAX_JOINT_SPEED, ARM_MODELS_DIR, arm_model_path
 from .gym_adapter import GymnasiumEnvironment, from_gymnasium
 from .iiwa import DEFAULT_MODEL_PATH, IIWA_MAX_JOINT_SPEED, R_TCP_OFFSET, IiwaPositioning, Rollouts
 from .noise import MeasurementNoise
 
 __all__ = [
+    "ARM_MAX_JOINT_SPEED",
+    "ARM_MODELS_DIR",
     "DEFAULT_MODEL_PATH",
     "IIWA_MAX_JOINT_SPEED",
     "R_TCP_OFFSET",
@@ -17,5 +21,6 @@ __all__ = [
     "IiwaPositioning",
     "MeasurementNoise",
     "Rollouts",
+    "arm_model_path",
     "from_gymnasium",
 ]
