@@ -146,3 +146,16 @@ def test_arm_model_path_refuses_an_unknown_arm():
     for name in ("arm5", "iiwa14", None):
         with pytest.raises(ValueError, match=r"^name: expected one of \['arm6', 'arm7_offset'\]"):
             arm_model_path(name)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", sorted(GEOMETRY))
+def test_learn_reaches_0_1_mm_in_physics_mode(name):
+    x0, move = MOVES[name]
+    target = arm(name, (0.0, 0.0, 0.0), x0).forward_kinematics(x0 + move)
+    env = arm(name, target, x0, mode="physics", max_joint_speed=ARM_MAX_JOINT_SPEED[name], n_threads=1)
+    learner = ilqg_rs.Learner(env.x0, cost_model="task", targets=env.target_points, seed=0)
+    history = ilqg_rs.learn(env, learner, tolerance=0.1, progress=False)
+    assert history.converged, history
+    # Measured in the simulation: the kept controller's noise-free rollout ends within 0.1 mm.
+    assert history.final_distance < 0.1
+    env.close()
