@@ -34,7 +34,10 @@ from ilqg_rs.envs import ARM_MAX_JOINT_SPEED, IiwaPositioning, arm_model_path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 
-ARMS = {"arm6": np.array([0.0, 30.0, 60.0, 0.0, 60.0, 0.0]), "arm7_offset": np.array([0.0, 20.0, 0.0, -90.0, 0.0, 110.0, 0.0])}
+ARMS = {
+    "arm6": np.array([0.0, 30.0, 60.0, 0.0, 60.0, 0.0]),
+    "arm7_offset": np.array([0.0, 20.0, 0.0, -90.0, 0.0, 110.0, 0.0]),
+}
 
 
 def _arm_targets(name: str, count: int) -> list[np.ndarray]:
@@ -203,10 +206,8 @@ def main() -> None:
         used = result["rollouts"]
         figure = f"{statistics.median(used):g} ({max(used)})" if used else "-"
         stops = ", ".join(f"{k} {v}" for k, v in sorted(result["stops"].items())) or "-"
-        print(
-            f"| {label} | {result['reached']}/{result['runs']} | {figure} | {stops} | {result['errors']} | {wall:.0f} |",
-            flush=True,
-        )
+        reached = f"{result['reached']}/{result['runs']}"
+        print(f"| {label} | {reached} | {figure} | {stops} | {result['errors']} | {wall:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

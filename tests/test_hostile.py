@@ -351,7 +351,7 @@ def test_costs_whose_sum_overflows_are_refused_by_the_learner():
     with pytest.raises(ValueError, match=r"^costs: .*overflows float64"):
         learner.tell(p["states"], p["actions"], np.full_like(p["costs"], 1.79e308), p["tool_points"])
     assert learner == before
-    learner = H.state_learner(score="total")
+    learner = H.state_learner(horizon_cost="sum")  # the score follows: the total
     learner.tell(p["states"], p["actions"], p["costs"])
     count = len(learner.candidates)
     pending = copy.deepcopy(learner)
