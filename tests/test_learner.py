@@ -1,5 +1,6 @@
 """ilqg_rs.Learner driven by hand on a toy kinematic system x_{t+1} = u_t (n = m = 3),
-cost c_t = |x_t - target|^2, T = 2, N = 40.
+cost c_t = |x_t - target|^2, T = 2, N = 40. The goal is every visited state: the learners
+minimise the cost summed over the horizon (``horizon_cost="sum"``).
 
 Protocol: roll out ``learner.controller`` with ``learner.sample_noise()`` (N, T, m), call
 ``learner.tell(states, actions, costs)``; with the line search, run every
@@ -50,6 +51,7 @@ def distance(ctrl):
 
 
 def make(rule="line_search", seed=3, epsilon=10.0, **kw):
+    kw.setdefault("horizon_cost", "sum")
     return ilqg_rs.Learner(X0, horizon=T, n_samples=N, step_rule=rule, seed=seed, epsilon=epsilon, **kw)
 
 
@@ -672,7 +674,7 @@ def test_an_interrupted_save_leaves_the_previous_file(tmp_path, monkeypatch):
         ("margin", "0"),
         ("line_search_factors", "ab"),
         ("line_search_grow", "x"),
-        ("score", None),
+        ("score", 3),
         ("v", "a"),
         ("alpha", {}),
         ("exploration_distance", "far"),
@@ -698,9 +700,10 @@ def test_an_empty_u0_is_blamed_on_u0_and_an_empty_x0_on_x0():
 
 @pytest.mark.parametrize("name", ["states", "actions", "costs"])
 def test_the_array_whose_first_axis_disagrees_with_the_others_is_named(name):
-    learner = ilqg_rs.Learner(np.zeros(3), horizon=2, n_samples=4, seed=1)
-    arrays = dict(states=np.zeros((4, 3, 3)), actions=np.zeros((4, 2, 3)), costs=np.zeros((4, 3)))
+    learner = ilqg_rs.Learner(np.zeros(3), horizon=2, seed=1)
+    count = learner.n_samples
+    arrays = dict(states=np.zeros((count, 3, 3)), actions=np.zeros((count, 2, 3)), costs=np.zeros((count, 3)))
     arrays[name] = arrays[name][:3]
     for call in (learner.tell, learner.observe):
-        with pytest.raises(ValueError, match=rf"^{name}: expected .* got \(3, "):
+        with pytest.raises(ValueError, match=rf"^{name}: expected .* = \({count}, .* got \(3, "):
             call(**arrays)

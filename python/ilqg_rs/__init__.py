@@ -15,6 +15,7 @@ from ilqg_rs._core import (
     EPSILON_MIN,
     ETA_MAX,
     ETA_MIN,
+    MAX_FAILED_STEPS,
     EnvelopeViolation,
     EtaSearchError,
     LinearGaussian,
@@ -32,6 +33,8 @@ from ilqg_rs._core import (
 )
 from ilqg_rs.environment import (
     BatchedRollouts,
+    DeclaresActionIsNextState,
+    DeclaresActionUnit,
     DeclaresExactMeasurements,
     Environment,
     HasJointLimits,
@@ -50,7 +53,10 @@ __all__ = [
     "EPSILON_MIN",
     "ETA_MAX",
     "ETA_MIN",
+    "MAX_FAILED_STEPS",
     "BatchedRollouts",
+    "DeclaresActionIsNextState",
+    "DeclaresActionUnit",
     "DeclaresExactMeasurements",
     "EnvelopeViolation",
     "Environment",
@@ -78,6 +84,17 @@ __all__ = [
     "solve_eta",
     "state_marginals",
 ]
+
+
+def _register_with_gymnasium() -> None:
+    """``gymnasium.make("ilqg_rs/IiwaPositioning-v0")`` after ``import ilqg_rs``, when Gymnasium
+    is installed (:mod:`ilqg_rs.envs.gym_env`); nothing without it."""
+    from ilqg_rs._gym_registration import register
+
+    register()
+
+
+_register_with_gymnasium()
 
 
 def _version() -> str:

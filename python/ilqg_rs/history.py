@@ -14,6 +14,8 @@ from ilqg_rs._json import json_default
 
 __all__ = ["History"]
 
+#: Why a run ended (``History.stop_reason``).
+_STOP_REASONS = ("converged", "max_iterations", "failed_steps", "epsilon_floor", "error")
 #: The largest magnitude of a number in a history (larger ones are not distances or times).
 _BOUND = 1e150
 
@@ -82,6 +84,11 @@ class History:
         tolerance: mm.
         initial_distance: distance at the start state, mm.
         settings: the learner and cost settings of the run.
+        stop_reason: why the run ended: ``"converged"``, ``"max_iterations"``,
+            ``"failed_steps"`` (``ilqg_rs.MAX_FAILED_STEPS`` steps in a row failed on their
+            batch's numbers; each row's ``failure`` says why), ``"epsilon_floor"`` (the KL bound
+            at its floor), ``"error"`` (the history an escaping exception carries), or None
+            (a history saved before it was recorded).
     """
 
     rows: list[dict[str, Any]]
@@ -89,6 +96,7 @@ class History:
     tolerance: float
     initial_distance: float
     settings: dict[str, Any]
+    stop_reason: str | None = None
 
     @property
     def iterations(self) -> int:
@@ -147,6 +155,7 @@ class History:
             "best_distance": self.best_distance,
             "initial_distance": self.initial_distance,
             "tolerance": self.tolerance,
+            "stop_reason": self.stop_reason,
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -201,6 +210,11 @@ class History:
         initial: Any = summary.get("initial_distance")
         _expect(_real(tolerance) and tolerance > 0, "'summary.tolerance' is not a positive number")
         _expect(_real(initial) and initial >= 0, "'summary.initial_distance' is not a number >= 0")
+        stop_reason: Any = summary.get("stop_reason")
+        _expect(
+            stop_reason is None or stop_reason in _STOP_REASONS,
+            f"'summary.stop_reason' is not None or one of {list(_STOP_REASONS)}",
+        )
         total = 0
         for number, row in enumerate(rows, start=1):
             where = f"row {number}"
@@ -225,11 +239,13 @@ class History:
             tolerance=float(tolerance),
             initial_distance=float(initial),
             settings=settings,
+            stop_reason=stop_reason,
         )
 
     def __repr__(self) -> str:
         state = "converged" if self.converged else "not converged"
+        stopped = "" if self.stop_reason in (None, "converged") else f", stopped: {self.stop_reason}"
         return (
             f"History({state}: {self.iterations} iterations, {self.rollouts} rollouts, "
-            f"final distance {self.final_distance:.4g} mm)"
+            f"final distance {self.final_distance:.4g} mm{stopped})"
         )

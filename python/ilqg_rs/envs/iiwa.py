@@ -296,6 +296,11 @@ class IiwaPositioning:
         n = len(joint_names)
         self.state_dim = n
         self.action_dim = n
+        #: The action is the joint target, the state the joints reached: commanding the start
+        #: keeps the arm there.
+        self.action_is_next_state = True
+        #: The unit of the learner's exploration and margins: a degree per joint.
+        self.action_unit = 1.0
         limited = self.model.jnt_limited[self._joint_ids].astype(bool)
         #: (n, 2) joint limits in degrees, from the model (infinite for unlimited joints).
         self.joint_limits = np.where(
@@ -396,6 +401,18 @@ class IiwaPositioning:
         """Whether every measurement is the truth (no noise model, or all levels zero): a
         repeated noise-free rollout then reports the same numbers."""
         return self._noise.exact
+
+    def seed_noise(self, seed: int | None) -> None:
+        """Draw the measurement noise from here on from a generator seeded with ``seed`` (None:
+        fresh entropy), as a new environment with ``noise_seed=seed`` would. Nothing else
+        changes (the arm stays where it is); without a noise model nothing is drawn anyway.
+
+        Raises:
+            ValueError: ``seed`` is not an integer >= 0 or None.
+        """
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
+            raise ValueError(f"seed: expected an integer >= 0 or None, got {seed!r}")
+        self._noise = NoiseSource(self.noise, None if seed is None else int(seed))
 
     @property
     def true_state(self) -> np.ndarray:
