@@ -45,6 +45,10 @@ class PointMass:
     def tool_points(self, x):
         return np.array([[x[0], x[1], 0.0]])
 
+    @property
+    def target_points(self):
+        return np.array([[*self.goal, 0.0]])
+
     def final_distance(self, learner):
         """The true distance at the end of the horizon of the learner's controller, rolled out
         afresh without noise."""
@@ -359,3 +363,98 @@ def test_an_exception_from_a_callback_carries_the_history_too():
             env, _learner(env, "state", horizon=3, seed=0), tolerance=1e-12, progress=False, callback=interrupt
         )
     assert caught.value.history.iterations == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# The rest of the machinery where the action is not the next state
+# ---------------------------------------------------------------------------------------------
+
+
+class Crash(Exception):
+    pass
+
+
+class FlakyPointMass(PointMass):
+    """A point mass whose link dies after ``budget`` moves."""
+
+    def __init__(self, budget):
+        super().__init__()
+        self.budget, self.moves = budget, 0
+
+    def step(self, u):
+        if self.moves >= self.budget:
+            raise Crash()
+        self.moves += 1
+        return super().step(u)
+
+
+@pytest.mark.parametrize("cost_model", ["task", "state"])
+def test_a_crashing_run_with_other_actions_resumes_to_the_same_history(tmp_path, cost_model):
+    run = {"tolerance": 0.01, "progress": False}
+    reference = ilqg_rs.learn(FlakyPointMass(10**9), _learner(PointMass(), cost_model, horizon=3, seed=5), **run)
+    path, crashes = tmp_path / "run.jsonl", 0
+    while True:
+        env = FlakyPointMass(17)
+        try:
+            history = ilqg_rs.learn(env, _learner(env, cost_model, horizon=3, seed=5), log=path, **run)
+            break
+        except Crash:
+            crashes += 1
+    assert crashes >= 2 and history.converged
+    assert history.rows == reference.rows
+    assert history.settings["horizon_cost"] == "final" and history.settings["action_unit"] == [1.0, 1.0]
+
+
+def test_a_study_over_an_environment_with_other_actions():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ilqg_rs import study
+
+    with ThreadPoolExecutor(2) as pool:
+        frame = study.run(
+            {"cost_model": ["task", "state"]},
+            seeds=2,
+            env={"point mass": PointMass},
+            fixed={"u0": [0.0, 0.0], "horizon": 3},
+            executor=pool,
+            progress=False,
+        )
+    assert frame["error"].isna().all(), frame["error"].tolist()
+    assert frame["converged"].all() and len(frame) == 4
+
+
+class NoisyPointMass(PointMass):
+    """The point mass measured by a tracker with 0.01 mm of noise per coordinate."""
+
+    exact_measurements = False
+
+    def __init__(self):
+        super().__init__()
+        self.rng = np.random.default_rng(0)
+        self.true = []
+
+    def step(self, u):
+        x = super().step(u)
+        self.true.append(x.copy())
+        return x + np.concatenate([0.01 * self.rng.standard_normal(2), np.zeros(2)])
+
+
+def test_a_success_with_other_actions_is_confirmed_by_repeated_rollouts():
+    env = NoisyPointMass()
+    learner = _learner(env, "task", horizon=3, seed=2)
+    history = ilqg_rs.learn(env, learner, progress=False)
+    last = history.rows[-1]
+    assert history.converged and last["confirmation"] == "repeated rollouts" and last["confirmations"] >= 3
+    assert learner.noisy_measurements and learner.n_samples == 8  # one more than exact: 7
+    # The truth: the controller kept, rolled out without measurement noise.
+    assert PointMass.final_distance(PointMass(), learner) < 0.1
+
+
+def test_a_learner_with_other_actions_restarts_as_a_new_one():
+    learner = _learner(PointMass(), "task", horizon=3, seed=1)
+    env = PointMass()
+    ilqg_rs.learn(env, learner, progress=False, max_iterations=1, tolerance=1e-9)
+    learner.restart(11)
+    fresh = _learner(PointMass(), "task", horizon=3, seed=11)
+    assert learner.controller == fresh.controller and learner.iteration == 0
+    np.testing.assert_array_equal(learner.sample_noise(), fresh.sample_noise())
