@@ -557,7 +557,7 @@ def test_within_start_tolerance_is_accepted():
 
 def test_clipping_before_sending(sim):
     env_ = envelope(max_step=5.0, max_distance=8.0)
-    with fake(sim) as server, make_arm(server, envelope=env_) as arm:
+    with fake(sim) as server, make_arm(server, envelope=env_, between_rollouts="return") as arm:
         arm.reset()
         x = arm.step(X0 + np.array([30.0, -30.0, 3.0, 0.0, 0.0, 0.0, 0.0]))
         np.testing.assert_allclose(arm.last_command[:3], X0[:3] + np.array([5.0, -5.0, 3.0]), atol=1e-3)
@@ -744,7 +744,7 @@ def test_delay_longer_than_the_reply_timeout_is_a_timeout(sim):
 
 def test_a_dropped_link_is_a_clean_error_and_there_is_no_reconnection_until_a_restart(sim):
     with fake(sim) as server:
-        arm = make_arm(server)
+        arm = make_arm(server, between_rollouts="return")  # the way back is part of the test
         arm.reset()
         arm.step(X0 + 1.0)
         server.faults.drop_after = len(server.commands) + 2  # during the next move

@@ -70,18 +70,23 @@ def free_port():
     return port
 
 
-def test_dry_run_prints_the_envelope_first_commands_and_predicted_motion_time_and_moves_nothing(tmp_path):
+@pytest.mark.parametrize("between", ["stay", "return"])
+def test_dry_run_prints_the_envelope_first_commands_and_predicted_motion_time_and_moves_nothing(tmp_path, between):
+    options = ("--dry-run", "--override", "25") + (() if between == "stay" else ("--between-rollouts", "return"))
     with fake(fake_arm()) as server:
-        done = run_cli(server.port, tmp_path / "run.jsonl", "--dry-run", "--override", "25")
+        done = run_cli(server.port, tmp_path / "run.jsonl", *options)
     assert done.returncode == 0, done.stderr
     assert "safety envelope" in done.stdout and "first commands" in done.stdout
     assert done.stdout.count("jp_") == 3 and "dry run: nothing was moved" in done.stdout
     assert server.moves == [] and not any(c.startswith(("jp_", "doPTP")) for c in server.commands)
-    found = re.search(r"predicted motion time of the next batch: (\S+) s in (\d+) moves", done.stdout)
+    found = re.search(
+        rf"predicted motion time of the next batch \({between} between rollouts\): (\S+) s in (\d+) moves", done.stdout
+    )
     assert found and "override 25 %" in done.stdout
     # the start pose's rollout, known without moving, is one sample of the first fit
     assert "N = 9 (next batch 8, sample reuse 1)" in done.stdout
-    # the same prediction, computed here: 8 rollouts of a move back to x0 and T = 1 move out
+    # the same prediction, computed here: 8 rollouts of T = 1 move out, each after a move back
+    # to x0 or (staying, the default) from where the last one ended
     limits = fake_arm().joint_limits
     envelope = ilqg_rs.SafetyEnvelope(limits[:, 0] + 5, limits[:, 1] - 5, max_step=60.0, center=X0, max_distance=90.0)
     arm = KstArm("127.0.0.1", target=[-600.0, 400.0, 750.0], x0=X0, envelope=envelope, connect=False)
@@ -90,11 +95,12 @@ def test_dry_run_prints_the_envelope_first_commands_and_predicted_motion_time_an
     noise = learner.sample_noise(8)
     x, seconds = X0, 0.0
     for i in range(len(noise)):
-        u = arm.wire_command(learner.controller.act(0, X0, noise[i, 0]), X0)[0]
-        for goal in (X0, u):
+        start = x if between == "stay" else X0
+        u = arm.wire_command(learner.controller.act(0, start, noise[i, 0]), start)[0]
+        for goal in (u,) if between == "stay" else (X0, u):
             seconds += kst.move_duration(x, goal, 0.1, 0.25)
             x = goal
-    assert int(found.group(2)) == 2 * len(noise)
+    assert int(found.group(2)) == (1 if between == "stay" else 2) * len(noise)
     assert float(found.group(1)) == pytest.approx(seconds, abs=0.05)
 
 

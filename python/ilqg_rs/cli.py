@@ -277,19 +277,22 @@ def _check_resumed_start(args: argparse.Namespace, log: Any, joints: Any, x0: An
 
 def _predicted_batch(arm: Any, learner: Any, x0: Any) -> tuple[int, float, float, float]:
     """The next batch's moves as the client would send them, assuming each move ends at its
-    command: ``(moves, seconds of motion, the longest move's seconds, its wait)``."""
+    command: ``(moves, seconds of motion, the longest move's seconds, its wait)``. Staying
+    between rollouts, each starts where the last ended (the controller acts on that start)."""
     import numpy as np
 
     trial = copy.deepcopy(learner)  # draws the same noise without using up the learner's own
     noise = trial.sample_noise()
     controller = trial.controller
     x = np.asarray(x0, dtype=float)
+    stay = arm.between_rollouts == "stay"
     moves, total, longest, wait = 0, 0.0, 0.0, 0.0
     for i in range(len(noise)):
-        path = [np.asarray(x0, dtype=float)]  # each rollout starts with the move back to x0
+        # Each rollout starts with the move back to x0, or where the last one ended.
+        path = [x.copy() if stay else np.asarray(x0, dtype=float)]
         for t in range(noise.shape[1]):
             path.append(arm.wire_command(controller.act(t, path[-1], noise[i, t]), path[-1])[0])
-        for u in path:
+        for u in path[1:] if stay else path:
             seconds = arm.predicted_move_time(u, x)
             moves, total = moves + 1, total + seconds
             if seconds >= longest:
@@ -386,6 +389,7 @@ def _arm_run(args: argparse.Namespace, session: dict[str, Any]) -> Any:
             reply_timeout=args.reply_timeout,
             connect_timeout=args.connect_timeout,
             return_to_start=resuming,
+            between_rollouts=args.between_rollouts,
             connect=False,
         )
     except ValueError as exc:
@@ -446,7 +450,8 @@ def _arm_run(args: argparse.Namespace, session: dict[str, Any]) -> Any:
         print(f"  {np.round(degrees, 3).tolist()}  ->  {' '.join(lines)}")
     moves, seconds, longest, wait = _predicted_batch(arm, learner_now, x0)
     print(
-        f"predicted motion time of the next batch: {seconds:.1f} s in {moves} moves at relative velocity "
+        f"predicted motion time of the next batch ({arm.between_rollouts} between rollouts): {seconds:.1f} s in "
+        f"{moves} moves at relative velocity "
         f"{args.relative_velocity:g} and override {args.override:g} % (the longest move {longest:.1f} s; the "
         f"client waits {wait:.1f} s for it). Set the pendant's override to {args.override:g} %: a lower one "
         "makes the moves outlast their waits"
@@ -643,6 +648,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="when resuming, let the client bring the arm back to the logged start through the envelope from "
         "wherever it is",
+    )
+    arm.add_argument(
+        "--between-rollouts",
+        choices=["stay", "return"],
+        default="stay",
+        help="'stay' (default): each rollout starts where the last ended, the least motion; 'return': the arm "
+        "goes back to the start before every rollout",
     )
     arm.add_argument("--dry-run", action="store_true", help="print the envelope and the first commands, move nothing")
     arm.add_argument("--yes", action="store_true", help="do not ask for confirmation")

@@ -85,7 +85,7 @@ def learn(
     callback: Callable[[Row], None] | None = None,
     bounds_from_env: bool = True,
     log: str | os.PathLike[str] | RunLog | None = None,
-    start_tolerance: float = 0.1,
+    start_tolerance: float | None = None,
     confirm: bool | None = None,
     confidence: float = 0.99,
     max_confirmations: int = 8,
@@ -136,7 +136,9 @@ def learn(
     Measured starts may differ from ``learner.x0`` (a real arm does not return exactly to the
     same pose; its encoders are noisy): every rollout's measured start must lie within
     ``start_tolerance`` of ``x0`` in every coordinate (the state's units: degrees for the
-    iiwa), and the regressions use the measured starts.
+    iiwa), and the regressions use the measured starts. ``start_tolerance=None`` (default) is
+    0.1, or any start for an environment that stays where the last rollout ended
+    (``env.between_rollouts == "stay"``).
 
     A run that has stalled far from the target (see ``STALL_ITERATIONS``) begins anew, at most
     ``restarts`` times: the learner restarts from ``x0`` with another seed
@@ -173,7 +175,7 @@ def learn(
     _check_arguments(env, learner, tolerance, max_iterations)
     restarts = _check_restarts(learner, restarts)
     confirmation = _ConfirmationRule.of(env, confirm, confidence, max_confirmations)
-    start_tolerance = _check_start_tolerance(start_tolerance)
+    start_tolerance = _check_start_tolerance(start_tolerance, env)
     if horizon_cost is not None:
         learner.horizon_cost = horizon_cost
     if not confirmation.exact:
@@ -393,7 +395,14 @@ def _check_task_needs(env: Environment, learner: _core.Learner) -> None:
         raise ValueError("env: cost_model='task' needs an environment that reports tool_points")
 
 
-def _check_start_tolerance(start_tolerance: float) -> float:
+#: The default ``start_tolerance`` of ``learn`` (state units) for an environment that goes
+#: back to the start between rollouts.
+START_TOLERANCE = 0.1
+
+
+def _check_start_tolerance(start_tolerance: float | None, env: object) -> float:
+    if start_tolerance is None:
+        return math.inf if getattr(env, "between_rollouts", None) == "stay" else START_TOLERANCE
     if not (isinstance(start_tolerance, (int, float)) and not math.isnan(start_tolerance) and start_tolerance >= 0):
         raise ValueError(
             "start_tolerance: expected a number >= 0 (the state's units; math.inf admits any start), "

@@ -142,10 +142,10 @@ class KstArm:
             ``start_tolerance`` of it (the measured joints are in :attr:`measured_start`).
             False (default): return the measured joints, as they are (``ilqg_rs.learn``
             accepts measured starts within its own ``start_tolerance`` of ``learner.x0``).
-        between_rollouts: ``"return"`` (default): ``reset()`` moves the arm back to ``x0``;
-            ``"stay"``: it stays where it is and the next rollout starts there (no move back:
-            much less motion; ``learn`` then needs a ``start_tolerance`` that admits such
-            starts, e.g. ``math.inf``).
+        between_rollouts: ``"stay"`` (default): after the first move ``reset()`` leaves the
+            arm where the last rollout ended and the next rollout starts there (no move back:
+            6-7 times less motion at the same rollouts; ``learn`` then admits any start);
+            ``"return"``: ``reset()`` moves the arm back to ``x0`` before every rollout.
         eef_frame: the frame ``Eef_pos`` reports: ``"flange"`` (default; the client adds the
             tool offsets with the reported orientation) or ``"tcp"``: the client attaches a tool
             frame translated by ``tcp_offset`` on the controller (``TFtrans``, KST 1.7) when it
@@ -186,7 +186,7 @@ class KstArm:
         time_scale: float = 1.0,
         start_tolerance: float = 0.1,
         exact_start: bool = False,
-        between_rollouts: str = "return",
+        between_rollouts: str = "stay",
         return_to_start: bool = False,
         eef_frame: str = "flange",
         decimals: int = kst.DEFAULT_DECIMALS,
