@@ -139,6 +139,10 @@ struct Pending {
     /// coordinate), the floor of the scalar-cost models' exploration.
     #[serde(default)]
     state_noise: f64,
+    /// The "task" model: the fitted motion of the final tool points per unit of exploration
+    /// ([`exploration::tool_gain`]; 0: unknown), for the floor of its exploration reset.
+    #[serde(default)]
+    tool_gain: f64,
     /// The "task" model with secant steps: the model these candidates were solved on, which an
     /// accepted one corrects along its move for the next, secant, step.
     #[serde(default)]
@@ -610,6 +614,10 @@ impl Learner {
             cost_r2: fitted.cost_r2.clone(),
             point_noise: fitted.point_noise.last().copied().unwrap_or(0.0),
             state_noise: fitted.state_noise.last().copied().unwrap_or(0.0),
+            tool_gain: fitted
+                .point_jacobians
+                .last()
+                .map_or(0.0, |jacobian| exploration::tool_gain(&fitted.model, jacobian, &self.config.action_units())),
             secant_model,
             secant_shortfalls: 0,
         };
@@ -776,8 +784,14 @@ impl Learner {
         if let (Some(task), Some(row), Some((states, points))) = (self.config.task_model(), kept_row, rollouts) {
             let reference = Reference::row(&self.config, task, row, states, points);
             if accepted {
-                let reset =
-                    exploration::reset_for_task(&self.config, task, &reference, pending.point_noise, &self.controller)?;
+                let reset = exploration::reset_for_task(
+                    &self.config,
+                    task,
+                    &reference,
+                    pending.point_noise,
+                    pending.tool_gain,
+                    &self.controller,
+                )?;
                 if let Some(reset) = reset {
                     self.controller = reset;
                 }
@@ -851,6 +865,7 @@ impl Learner {
                     cost_r2: Vec::new(),
                     point_noise: pending.point_noise,
                     state_noise: pending.state_noise,
+                    tool_gain: pending.tool_gain,
                     secant_model: Some(secant),
                     secant_shortfalls: next_shortfalls,
                 });
