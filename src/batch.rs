@@ -3,7 +3,7 @@
 //! Notation: state `x` (n), action `u` (m), horizon `T`, samples `N`.
 
 use crate::error::{invalid, shape_error, Result};
-use crate::validate::{check_finite, check_result};
+use crate::validate::check_finite;
 
 /// A borrowed batch of sampled trajectories, C-order flat slices:
 /// `states (N, T+1, n)`, `actions (N, T, m)`, `costs (N, T+1)`, and optional weights `(N,)` of
@@ -91,31 +91,5 @@ impl<'a> Batch<'a> {
     }
     pub fn cost(&self, sample: usize, t: usize) -> f64 {
         self.costs[sample * (self.horizon + 1) + t]
-    }
-    /// Mean over samples of the summed trajectory cost `sum_t c_t`.
-    ///
-    /// # Errors
-    /// `Overflow` when the sum overflows float64 (costs near 1e308).
-    pub fn mean_total_cost(&self) -> Result<f64> {
-        let mean = self.costs.iter().sum::<f64>() / self.n_samples as f64;
-        check_result("costs", [mean])?;
-        Ok(mean)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::error::CoreError;
-
-    #[test]
-    fn a_mean_cost_beyond_float64_is_an_overflow_error() {
-        let (states, actions) = ([0.0; 4], [0.0; 2]);
-        let batch = Batch::new(2, 1, 1, 1, &states, &actions, &[1.0, 2.0, 3.0, 6.0]).unwrap();
-        assert_eq!(batch.mean_total_cost().unwrap(), 6.0);
-        let huge = [1.7e308; 4];
-        let batch = Batch::new(2, 1, 1, 1, &states, &actions, &huge).unwrap();
-        let err = batch.mean_total_cost().unwrap_err();
-        assert!(matches!(err, CoreError::Overflow { .. }) && err.to_string().starts_with("costs:"), "{err}");
     }
 }

@@ -68,6 +68,16 @@ impl Score {
             Score::Total => "total",
         }
     }
+    /// The score that follows an objective: the final cost for [`HorizonCost::Final`], else
+    /// the weighted total.
+    pub fn following(horizon_cost: &HorizonCost) -> Self {
+        if *horizon_cost == HorizonCost::Final {
+            Score::Final
+        } else {
+            Score::Total
+        }
+    }
+
     /// The score of one rollout's costs `c_0..c_T` under the objective's `weights` `(T+1,)`.
     pub(crate) fn of(self, costs: &[f64], weights: &[f64]) -> f64 {
         match self {

@@ -1123,7 +1123,7 @@ impl Learner {
     pub fn set_horizon_cost(&mut self, horizon_cost: HorizonCost) -> Result<()> {
         self.before_first_step("horizon_cost")?;
         let mut config = self.config.clone();
-        config.score = if horizon_cost == HorizonCost::Final { Score::Final } else { Score::Total };
+        config.score = Score::following(&horizon_cost);
         config.horizon_cost = horizon_cost;
         config.validate()?;
         self.config = config;

@@ -103,6 +103,22 @@ mod tests {
         // Sample 0: x = (0, -1, 0.7), costs (0, 9, 2.89).
         let mean_final = costs.chunks(3).map(|r| r[2]).sum::<f64>() / 12.0;
         assert_eq!(mean_cost(&batch, &[0.0, 0.0, 1.0]).unwrap(), mean_final);
-        assert_eq!(mean_cost(&batch, &[1.0, 1.0, 1.0]).unwrap(), batch.mean_total_cost().unwrap());
+        let mean_total = costs.iter().sum::<f64>() / 12.0;
+        assert_eq!(mean_cost(&batch, &[1.0, 1.0, 1.0]).unwrap(), mean_total);
+    }
+
+    #[test]
+    fn a_mean_cost_beyond_float64_is_an_overflow_error() {
+        let (states, actions) = ([0.0; 4], [0.0; 2]);
+        // c_0 near float64's limit in both samples, c_1 = 1: their sum overflows.
+        let huge = [1.7e308, 1.0, 1.7e308, 1.0];
+        let batch = Batch::new(2, 1, 1, 1, &states, &actions, &huge).unwrap();
+        let err = mean_cost(&batch, &[1.0, 1.0]).unwrap_err();
+        assert!(
+            matches!(err, crate::error::CoreError::Overflow { .. }) && err.to_string().starts_with("costs:"),
+            "{err}"
+        );
+        // The final cost alone does not.
+        assert_eq!(mean_cost(&batch, &[0.0, 1.0]).unwrap(), 1.0);
     }
 }

@@ -207,10 +207,9 @@ impl PyLearner {
             config.horizon_cost = horizon_cost_arg(h)?;
         }
         // The line search scores what the objective counts, unless told otherwise.
-        config.score = match (score, &config.horizon_cost) {
-            (Some(name), _) => Score::parse(name)?,
-            (None, HorizonCost::Final) => Score::Final,
-            (None, _) => Score::Total,
+        config.score = match score {
+            Some(name) => Score::parse(name)?,
+            None => Score::following(&config.horizon_cost),
         };
         if let Some(unit) = action_unit {
             config.action_unit = Some(action_unit_arg(unit, config.u0.len())?);
