@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
+import ilqg_rs.arm.session
 from ilqg_rs.arm import FakeKstServer, KstArm
 from ilqg_rs.arm import protocol as kst
 from ilqg_rs.envs import IiwaPositioning
@@ -158,11 +159,11 @@ def in_process(port, log, *extra):
     ],
 )
 def test_every_exit_while_learning_ends_the_session(tmp_path, monkeypatch, capsys, failure, code):
-    def failing_learn(env, learner, **options):
+    def failing_learn(env, learner, setup, **options):
         env.reset()  # the arm moves to the start, then learning fails
         raise failure
 
-    monkeypatch.setattr(ilqg_rs, "learn", failing_learn)
+    monkeypatch.setattr(ilqg_rs.arm.session, "run_prepared", failing_learn)
     with fake(fake_arm()) as server:
         assert in_process(server.port, tmp_path / "run.jsonl") == code
     # the client sent 'end' before returning (stopping the fake reads what was sent)

@@ -6,7 +6,8 @@ import pytest
 
 import ilqg_rs
 from ilqg_rs.envs import IiwaPositioning
-from ilqg_rs.loop import STALL_FLOOR, STALL_ITERATIONS, STALL_SHRINK, _check_restarts, stalled
+from ilqg_rs.loop import STALL_FLOOR, STALL_ITERATIONS, STALL_SHRINK, stalled
+from ilqg_rs.loop.prepare import _check_restarts
 from test_runlog import Crash, Flaky
 
 #: A seed of S whose path drives joint 1 to its limit and holds the run 60 mm from the target.

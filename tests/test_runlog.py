@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 import ilqg_rs
 from ilqg_rs.arm import ArmConnectionError, ArmStartMismatch, FakeKstServer, KstArm
 from ilqg_rs.envs import R_TCP_OFFSET, IiwaPositioning
-from ilqg_rs.runlog import RunLog, RunLogLocked, RunLogRepaired, _seal, environment_identity
+from ilqg_rs.runlog import RunLog, RunLogLocked, RunLogRepaired, environment_identity
+from ilqg_rs.runlog.records import seal as _seal
 from lock_holder import lock_held_by_another_process
 
 

@@ -42,9 +42,9 @@ from ilqg_rs.environment import (
     ReportsToolPoints,
     RolloutBatch,
 )
-from ilqg_rs.history import History
+from ilqg_rs.history import History, Row
 from ilqg_rs.learner import Learner, LearnerResult
-from ilqg_rs.loop import learn
+from ilqg_rs.loop import RunSetup, learn, prepare
 from ilqg_rs.trajectories import Trajectories, run_rollouts
 
 __all__ = [
@@ -71,6 +71,8 @@ __all__ = [
     "ReportsMotionTime",
     "ReportsToolPoints",
     "RolloutBatch",
+    "Row",
+    "RunSetup",
     "SafetyEnvelope",
     "Trajectories",
     "Update",
@@ -80,6 +82,7 @@ __all__ = [
     "fit",
     "kl_divergence",
     "learn",
+    "prepare",
     "run_rollouts",
     "solve_eta",
     "state_marginals",

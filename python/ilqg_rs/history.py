@@ -6,18 +6,200 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
 
 from ilqg_rs._json import json_default
 
-__all__ = ["History"]
+__all__ = ["History", "Row"]
 
 #: Why a run ended (``History.stop_reason``).
-_STOP_REASONS = ("converged", "max_iterations", "failed_steps", "epsilon_floor", "error")
+STOP_REASONS = ("converged", "max_iterations", "failed_steps", "epsilon_floor", "error")
 #: The largest magnitude of a number in a history (larger ones are not distances or times).
 _BOUND = 1e150
+
+
+def _at_least(low: float) -> dict[str, float]:
+    """A field's metadata: its numbers are ``>= low``."""
+    return {"low": low}
+
+
+# eq=False: equality is the mapping's (a row equals a dict of the same fields and values).
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class Row(Mapping[str, Any]):
+    """One iteration of a run, as ``learn`` records it (in ``History.rows``, the run log and
+    the ``callback``).
+
+    Each field is an attribute (``row.distance``); the row also reads like the dict it is
+    saved as (``row["distance"]``, ``dict(row)``, ``row.as_dict()``). Distances are mm, times
+    seconds. The fields from ``failure`` on have defaults: histories and run logs saved by
+    earlier versions may lack them.
+    """
+
+    iteration: int = dataclasses.field(metadata=_at_least(1))
+    """The iteration's number, from 1."""
+    rollouts: int = dataclasses.field(metadata=_at_least(0))
+    """Rollouts this iteration ran: its batch, the noise-free evaluations and confirmations."""
+    total_rollouts: int = dataclasses.field(metadata=_at_least(0))
+    """Rollouts of the run up to and including this iteration."""
+    epsilon: float = dataclasses.field(metadata=_at_least(0.0))
+    """The KL bound the iteration's step was taken with."""
+    next_epsilon: float = dataclasses.field(metadata=_at_least(0.0))
+    """The KL bound of the next iteration."""
+    eta: float
+    """The Lagrange multiplier of the step's KL bound."""
+    kl: float
+    """The KL divergence of the step from the controller before it."""
+    accepted: bool | None
+    """Whether the step's controller was kept."""
+    mean_cost: float
+    """The batch's mean cost: its objective, the horizon's costs weighed (``sum_t c_t`` with
+    ``horizon_cost="sum"``)."""
+    distance: float = dataclasses.field(metadata=_at_least(0.0))
+    """The noise-free final distance of the controller kept, mm (the confirmation's mean when a
+    success was confirmed)."""
+    batch_size: int = dataclasses.field(metadata=_at_least(0))
+    """The batch's rollouts: fewer than ``n_samples`` while reused samples weigh in."""
+    batch_distance: float = dataclasses.field(metadata=_at_least(0.0))
+    """The median final distance of the batch, mm."""
+    spread: float = dataclasses.field(metadata=_at_least(0.0))
+    """The standard deviation of the batch's final tool positions, mm (or of its final
+    distances, for an environment without tool points)."""
+    cost_r2: float | None
+    """The mean R² of the cost fits (None where none was made)."""
+    message: str
+    """What the learner did, in words."""
+    failure: str | None = None
+    """Why the step failed on its batch's numbers (the controller was kept), or None."""
+    secant_steps: int = dataclasses.field(default=0, metadata=_at_least(0))
+    """The task model's secant steps after the line search (one noise-free rollout each,
+    counted in ``rollouts``)."""
+    secant_accepted: int = dataclasses.field(default=0, metadata=_at_least(0))
+    """How many of the secant steps were kept."""
+    motion_time: float | None = dataclasses.field(default=None, metadata=_at_least(0.0))
+    """Seconds of robot motion in the iteration (None: the environment does not report it)."""
+    confirmed: bool | None = None
+    """A distance below the tolerance was confirmed (the upper bound of the confirmation is
+    below the tolerance): the run ends here. None in rows saved before confirmations were
+    recorded."""
+    confirmed_distance: float | None = dataclasses.field(default=None, metadata=_at_least(0.0))
+    """The mean of the confirmation's measurements, mm (None: nothing was confirmed)."""
+    distance_bound: float | None = dataclasses.field(default=None, metadata=_at_least(0.0))
+    """The confirmation's upper confidence bound on the distance, mm."""
+    confirmations: int = dataclasses.field(default=0, metadata=_at_least(0))
+    """The confirmation's extra noise-free rollouts (counted in ``rollouts``)."""
+    confirmation: str | None = None
+    """How the success was confirmed: ``"exact measurements"`` or ``"repeated rollouts"``."""
+    restart: bool = False
+    """The iteration began from the learner restarted after a stall (``learn``'s ``restarts``)."""
+    total_motion_time: float | None = dataclasses.field(default=None, metadata=_at_least(0.0))
+    """Seconds of robot motion up to and including this iteration."""
+
+    def converged(self, tolerance: float) -> bool:
+        """Whether this iteration ended its run: its success confirmed (a row saved before
+        confirmations were recorded: its distance below ``tolerance``)."""
+        if self.confirmed is None:
+            return self.distance < tolerance
+        return self.confirmed
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row as a plain dict (what ``History.save`` and the run log write)."""
+        return {name: getattr(self, name) for name in _FIELD_NAMES}
+
+    @classmethod
+    def from_dict(cls, values: Any) -> Row:
+        """The row a saved dict holds, every field checked.
+
+        Raises:
+            ValueError: ``values`` is not a dict of the row's fields, a field is missing (one
+                without a default), unknown, of the wrong type, not finite, out of range.
+        """
+        if not isinstance(values, Mapping):
+            raise ValueError(f"expected an object of the row's fields, got {type(values).__name__}")
+        unknown = sorted(set(values) - set(_FIELD_NAMES), key=str)
+        if unknown:
+            raise ValueError(f"unknown fields {unknown}")
+        fields: dict[str, Any] = {}
+        for field in dataclasses.fields(cls):
+            if field.name not in values:
+                if field.default is dataclasses.MISSING:
+                    raise ValueError(f"'{field.name}' is missing")
+                continue
+            value = values[field.name]
+            reason = _check_field(field, value)
+            if reason is not None:
+                raise ValueError(f"'{field.name}' {reason}")
+            fields[field.name] = float(value) if _kind(field) == "float" and value is not None else value
+        return cls(**fields)
+
+    # The read-only mapping: row["distance"], dict(row), list(row) (the field names).
+    def __getitem__(self, name: str) -> Any:
+        if name not in _FIELD_SET:
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(_FIELD_NAMES)
+
+    def __len__(self) -> int:
+        return len(_FIELD_NAMES)
+
+
+_FIELD_NAMES = tuple(field.name for field in dataclasses.fields(Row))
+_FIELD_SET = frozenset(_FIELD_NAMES)
+
+
+def _kind(field: dataclasses.Field[Any]) -> str:
+    """The field's value type: ``int``, ``float``, ``bool`` or ``str`` (its annotation without
+    ``| None``)."""
+    return str(field.type).removesuffix(" | None")
+
+
+def _check_field(field: dataclasses.Field[Any], value: Any) -> str | None:
+    """What is wrong with ``value`` as the field's value, or None."""
+    annotation = str(field.type)
+    if value is None:
+        return None if annotation.endswith("| None") else "is None"
+    kind = _kind(field)
+    if kind == "bool":
+        return None if isinstance(value, bool) else "is not true or false"
+    if kind == "str":
+        return None if isinstance(value, str) else "is not a string"
+    integer = isinstance(value, int) and not isinstance(value, bool)
+    if kind == "int" and not integer:
+        return "is not an integer"
+    if kind == "float" and not (integer or isinstance(value, float)):
+        return "is not a number"
+    low = field.metadata.get("low", -_BOUND)
+    if not (math.isfinite(value) and low <= value <= _BOUND):
+        return f"is not a finite number in [{low:g}, {_BOUND:g}]"
+    return None
+
+
+def check_rows(rows: list[Any]) -> list[Row]:
+    """The rows of a saved run, each checked (:meth:`Row.from_dict`) and in order: iterations
+    1, 2, ... and rollouts that never decrease.
+
+    Raises:
+        ValueError: naming the row (from 1) and what is wrong.
+    """
+    checked: list[Row] = []
+    for number, values in enumerate(rows, start=1):
+        try:
+            row = Row.from_dict(values)
+        except ValueError as exc:
+            raise ValueError(f"row {number}: {exc}") from None
+        if row.iteration != number:
+            raise ValueError(f"row {number}: 'iteration' is not {number}")
+        before = checked[-1].total_rollouts if checked else 0
+        if row.total_rollouts < before:
+            raise ValueError(
+                f"row {number}: 'total_rollouts' {row.total_rollouts} is below the previous row's {before}"
+            )
+        checked.append(row)
+    return checked
 
 
 class _NotAHistory(ValueError):
@@ -61,25 +243,7 @@ class History:
     """What a run did, one row per iteration.
 
     Attributes:
-        rows: per iteration: ``iteration``, ``rollouts`` (this iteration), ``total_rollouts``,
-            ``epsilon``, ``next_epsilon``, ``eta``, ``kl``, ``accepted``, ``mean_cost`` (batch mean
-            of ``sum_t c_t``), ``distance`` (noise-free final distance of the controller kept,
-            mm), ``batch_size`` (the batch's rollouts: fewer than ``n_samples`` while reused
-            samples weigh in), ``batch_distance`` (median final distance of the batch),
-            ``spread`` (standard deviation of the batch's final tool positions, mm, or of its
-            final distances),
-            ``cost_r2`` (mean R² of the cost fits), ``message``, ``secant_steps`` and
-            ``secant_accepted`` (the "task" model's secant steps after the line search, one
-            noise-free rollout each, counted in ``rollouts``), and how a distance below the
-            tolerance was confirmed (:mod:`ilqg_rs.confirm`): ``confirmed`` (the upper bound is
-            below the tolerance: the run ends), ``confirmed_distance`` (mean of the
-            measurements, mm; then also the row's ``distance``), ``distance_bound`` (the upper
-            confidence bound, mm), ``confirmations`` (extra noise-free rollouts, counted in
-            ``rollouts``), ``confirmation`` (``"exact measurements"`` or ``"repeated
-            rollouts"``); None/0/False where nothing was confirmed; ``motion_time`` and
-            ``total_motion_time``: seconds of robot motion in the iteration and up to it (None
-            when the environment does not report its motion time); ``restart`` (the iteration
-            began from the learner restarted after a stall, ``ilqg_rs.learn``'s ``restarts``).
+        rows: one :class:`Row` per iteration (what each field means is on :class:`Row`).
         converged: a distance below ``tolerance`` was confirmed.
         tolerance: mm.
         initial_distance: distance at the start state, mm.
@@ -91,12 +255,17 @@ class History:
             (a history saved before it was recorded).
     """
 
-    rows: list[dict[str, Any]]
+    rows: list[Row]
     converged: bool
     tolerance: float
     initial_distance: float
     settings: dict[str, Any]
     stop_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        # Rows given as dicts (a history put together by hand, say) are checked into rows.
+        if any(not isinstance(row, Row) for row in self.rows):
+            self.rows = check_rows([row.as_dict() if isinstance(row, Row) else row for row in self.rows])
 
     @property
     def iterations(self) -> int:
@@ -106,37 +275,39 @@ class History:
     @property
     def rollouts(self) -> int:
         """Rollouts used in all: batches plus noise-free evaluations."""
-        return self.rows[-1]["total_rollouts"] if self.rows else 0
+        return self.rows[-1].total_rollouts if self.rows else 0
 
     @property
     def restarts(self) -> int:
         """How many times the run began anew after a stall (``ilqg_rs.learn``'s ``restarts``)."""
-        return sum(1 for row in self.rows if row.get("restart"))
+        return sum(1 for row in self.rows if row.restart)
 
     @property
     def motion_time(self) -> float | None:
         """Seconds of robot motion in all (None when the environment does not report it)."""
-        return self.rows[-1].get("total_motion_time") if self.rows else 0.0
+        return self.rows[-1].total_motion_time if self.rows else 0.0
 
     @property
     def final_distance(self) -> float:
         """Noise-free distance of the final controller, mm."""
-        return self.rows[-1]["distance"] if self.rows else self.initial_distance
+        return self.rows[-1].distance if self.rows else self.initial_distance
 
     @property
     def best_distance(self) -> float:
-        return min([self.initial_distance] + [row["distance"] for row in self.rows])
+        return min([self.initial_distance] + [row.distance for row in self.rows])
 
     @property
     def distances(self) -> np.ndarray:
         """Noise-free distance before the first and after each iteration, ``(iterations + 1,)``."""
-        return np.array([self.initial_distance] + [row["distance"] for row in self.rows])
+        return np.array([self.initial_distance] + [row.distance for row in self.rows])
 
     def to_frame(self):
         """The rows as a pandas DataFrame indexed by iteration."""
         import pandas as pd
 
-        return pd.DataFrame(self.rows).set_index("iteration")
+        return pd.DataFrame([row.as_dict() for row in self.rows], columns=list(Row.__dataclass_fields__)).set_index(
+            "iteration"
+        )
 
     def plot(self, ax=None, label: str | None = None):
         """The learning curve (noise-free distance, log scale, against iterations) like the
@@ -163,7 +334,8 @@ class History:
         if os.fspath(path).endswith(".csv"):
             self.to_frame().to_csv(path)
             return
-        document = {"summary": self.summary(), "settings": self.settings, "rows": self.rows}
+        rows = [row.as_dict() for row in self.rows]
+        document = {"summary": self.summary(), "settings": self.settings, "rows": rows}
         with open(path, "w", encoding="utf-8") as handle:
             json.dump(document, handle, indent=1, default=json_default)
 
@@ -212,29 +384,15 @@ class History:
         _expect(_real(initial) and initial >= 0, "'summary.initial_distance' is not a number >= 0")
         stop_reason: Any = summary.get("stop_reason")
         _expect(
-            stop_reason is None or stop_reason in _STOP_REASONS,
-            f"'summary.stop_reason' is not None or one of {list(_STOP_REASONS)}",
+            stop_reason is None or stop_reason in STOP_REASONS,
+            f"'summary.stop_reason' is not None or one of {list(STOP_REASONS)}",
         )
-        total = 0
-        for number, row in enumerate(rows, start=1):
-            where = f"row {number}"
-            _expect(isinstance(row, dict), f"{where} is not an object")
-            _expect(
-                row.get("iteration") == number and _integer(row.get("iteration")),
-                f"{where}: 'iteration' is not {number}",
-            )
-            rollouts: Any = row.get("total_rollouts")
-            _expect(_integer(rollouts) and rollouts >= total, f"{where}: 'total_rollouts' is not an integer >= {total}")
-            total = rollouts
-            distance: Any = row.get("distance")
-            _expect(_real(distance) and distance >= 0, f"{where}: 'distance' is not a number >= 0")
-            seconds: Any = row.get("total_motion_time")
-            _expect(
-                seconds is None or (_real(seconds) and seconds >= 0),
-                f"{where}: 'total_motion_time' is not None or a number >= 0",
-            )
+        try:
+            checked = check_rows(rows)
+        except ValueError as exc:
+            raise _NotAHistory(str(exc)) from None
         return cls(
-            rows=rows,
+            rows=checked,
             converged=converged,
             tolerance=float(tolerance),
             initial_distance=float(initial),

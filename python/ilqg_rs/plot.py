@@ -275,7 +275,7 @@ def parameter_curves(
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ilqg_rs.study import PAPER_CHOICE, RESULT_COLUMNS
+    from ilqg_rs.tables import PAPER_CHOICE, RESULT_COLUMNS
 
     if parameter not in frame:
         raise ValueError(f"parameter: no column {parameter!r}")

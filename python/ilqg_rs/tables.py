@@ -21,7 +21,12 @@ from collections.abc import Sequence
 from importlib import resources
 from typing import Any
 
+from ilqg_rs._core import DEFAULT_ALPHA, DEFAULT_V
+
 __all__ = [
+    "PAPER_CHOICE",
+    "PAPER_GRID",
+    "RESULT_COLUMNS",
     "TABLE_AXES",
     "count_converged",
     "paper_table_i",
@@ -34,6 +39,31 @@ __all__ = [
 
 #: The columns that make a setting of the paper's grid.
 TABLE_AXES = ("cov_ini", "v", "epsilon", "alpha")
+
+#: The grid of the paper's Table I (four parameters, three values each): 3^4 = 81 settings.
+PAPER_GRID: dict[str, list[float]] = {
+    "cov_ini": [1.0, 10.0, 100.0],
+    "v": [0.1, 1.0, 10.0],
+    "epsilon": [1e2, 1e3, 1e4],
+    "alpha": [1e-3, 1e-5, 1e-7],
+}
+
+#: The paper's chosen setting.
+PAPER_CHOICE: dict[str, float] = {"cov_ini": 1.0, "v": DEFAULT_V, "epsilon": 1e4, "alpha": DEFAULT_ALPHA}
+
+#: The outcome columns of a study's rows (after the parameters, ``situation`` and ``seed``).
+RESULT_COLUMNS = (
+    "converged",
+    "iterations",
+    "iterations_run",
+    "initial_distance",
+    "final_distance",
+    "best_distance",
+    "rollouts",
+    "wall_time",
+    "curve",
+    "error",
+)
 
 
 def summarize(frame, by: Sequence[str] = TABLE_AXES, situation: str | None = None):
