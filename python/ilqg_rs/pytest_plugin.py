@@ -77,15 +77,13 @@ def ilqg_kst_arm(ilqg_kst_server: Any) -> Iterator[Any]:
     """Our KST client connected to ``ilqg_kst_server``, with a safety envelope."""
     import numpy as np
 
-    import ilqg_rs
+    from ilqg_rs._core import SafetyEnvelope
     from ilqg_rs.arm import KstArm
     from ilqg_rs.envs import R_TCP_OFFSET
 
     sim = ilqg_kst_server.env
     limits = np.asarray(sim.joint_limits, dtype=np.float64)
-    envelope = ilqg_rs.SafetyEnvelope(
-        limits[:, 0] + 2.0, limits[:, 1] - 2.0, max_step=60.0, center=sim.x0, max_distance=90.0
-    )
+    envelope = SafetyEnvelope(limits[:, 0] + 2.0, limits[:, 1] - 2.0, max_step=60.0, center=sim.x0, max_distance=90.0)
     arm = KstArm(
         "127.0.0.1",
         ilqg_kst_server.port,
@@ -101,6 +99,6 @@ def ilqg_kst_arm(ilqg_kst_server: Any) -> Iterator[Any]:
 @pytest.fixture
 def ilqg_learner(ilqg_iiwa: Any, ilqg_seed: int) -> Any:
     """A task-model learner for ``ilqg_iiwa`` (its start and target), seeded by ``ilqg_seed``."""
-    import ilqg_rs
+    from ilqg_rs.learner import Learner
 
-    return ilqg_rs.Learner(ilqg_iiwa.x0, cost_model="task", targets=ilqg_iiwa.target_points, seed=ilqg_seed)
+    return Learner(ilqg_iiwa.x0, cost_model="task", targets=ilqg_iiwa.target_points, seed=ilqg_seed)

@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
-import ilqg_rs
 from ilqg_rs import _core, console
 from ilqg_rs.arm.client import KstArm
 from ilqg_rs.arm.protocol import ArmError, ArmStartMismatch
 from ilqg_rs.console import EXIT_INTERRUPTED, EXIT_LINK, EXIT_NOT_STARTED, EXIT_START, EXIT_USAGE
 from ilqg_rs.history import History
+from ilqg_rs.learner import Learner
 from ilqg_rs.loop import RunSetup, before_first_batch, prepare, run_prepared
 from ilqg_rs.runlog import RunLog, RunLogLocked, environment_identity
 
@@ -138,13 +138,13 @@ class ArmSession:
         except ValueError as exc:
             raise Stop(EXIT_USAGE, str(exc)) from None
 
-    def _prepare(self, x0: np.ndarray) -> tuple[ilqg_rs.Learner, RunSetup]:
+    def _prepare(self, x0: np.ndarray) -> tuple[Learner, RunSetup]:
         """The run from ``x0``: the envelope around it on the client, the learner prepared as
         ``learn`` prepares it, its log checked."""
         args, arm, log = self.args, self.arm, self.log
         assert arm is not None and log is not None
         limits = arm.joint_limits
-        arm.envelope = ilqg_rs.SafetyEnvelope(
+        arm.envelope = _core.SafetyEnvelope(
             limits[:, 0] + args.margin,
             limits[:, 1] - args.margin,
             max_step=args.max_step,
@@ -152,7 +152,7 @@ class ArmSession:
             max_distance=args.max_distance,
         )
         options: dict[str, Any] = {"targets": arm.target_points} if args.cost_model == "task" else {}
-        learner = ilqg_rs.Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=arm.envelope, **options)
+        learner = Learner(x0, cost_model=args.cost_model, seed=args.seed, envelope=arm.envelope, **options)
         try:
             setup = prepare(arm, learner, tolerance=args.tolerance, max_iterations=args.max_iterations)
             log.check(environment_identity(arm), setup.settings, learner.__getstate__()["config"])
@@ -160,7 +160,7 @@ class ArmSession:
             raise Stop(EXIT_USAGE, str(exc)) from None
         return learner, setup
 
-    def _show_plan(self, learner: ilqg_rs.Learner, x0: np.ndarray, resuming: bool) -> None:
+    def _show_plan(self, learner: Learner, x0: np.ndarray, resuming: bool) -> None:
         """Prints where the arm is, the envelope, the learner, the first commands and the next
         batch's predicted motion time."""
         args, arm, log = self.args, self.arm, self.log
@@ -205,7 +205,7 @@ class ArmSession:
             f"override to {args.override:g} %: a lower one makes the moves outlast their waits"
         )
 
-    def _learn(self, learner: ilqg_rs.Learner, setup: RunSetup) -> History:
+    def _learn(self, learner: Learner, setup: RunSetup) -> History:
         args, arm, log = self.args, self.arm, self.log
         assert arm is not None and log is not None
         try:

@@ -113,8 +113,9 @@ def run_one(spec: Mapping[str, Any], factory: Any = None) -> dict[str, Any]:
         distance before the first and after each iteration, mm, a list) and ``error`` (None or
         ``"ExceptionType: message"``).
     """
-    import ilqg_rs
     from ilqg_rs.envs import IiwaPositioning
+    from ilqg_rs.learner import Learner
+    from ilqg_rs.loop import learn
 
     spec = dict(spec)
     row: dict[str, Any] = {**plain(spec), **dict.fromkeys(RESULT_COLUMNS)}
@@ -147,8 +148,8 @@ def run_one(spec: Mapping[str, Any], factory: Any = None) -> dict[str, Any]:
                         learner_options[name] = learn_options[name]
             x0 = getattr(env, "x0", None)
             x0 = env.reset() if x0 is None else x0
-            learner = ilqg_rs.Learner(x0, seed=int(spec["seed"]), **learner_options)
-            history = ilqg_rs.learn(env, learner, progress=False, **learn_options)
+            learner = Learner(x0, seed=int(spec["seed"]), **learner_options)
+            history = learn(env, learner, progress=False, **learn_options)
         finally:
             close = getattr(env, "close", None)
             if close is not None:
