@@ -1,6 +1,6 @@
-"""Tests of the NumPy reference (``ilqg_rs/reference.py``) against independent computations.
+"""Tests of the NumPy reference (``ilqg_rs/reference/``) against independent computations.
 
-They need NumPy only, not the Rust core: the module file is loaded by path, so these tests run
+They need NumPy only, not the Rust core: the package is loaded by path, so these tests run
 whether or not ``ilqg_rs._core`` has been built.
 
 * backward pass == textbook finite-horizon LQR (Riccati recursion, and a dense QP over the
@@ -21,14 +21,14 @@ import pytest
 import conftest
 from conftest import kinematic_problem, monte_carlo_kl, spd
 
-_PATH = pathlib.Path(__file__).resolve().parent.parent / "python" / "ilqg_rs" / "reference.py"
+_PATH = pathlib.Path(__file__).resolve().parent.parent / "python" / "ilqg_rs" / "reference"
 
 
 def _load_reference():
     name = "_ilqg_rs_reference_standalone"
     if name in sys.modules:
         return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, _PATH)
+    spec = importlib.util.spec_from_file_location(name, _PATH / "__init__.py", submodule_search_locations=[str(_PATH)])
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
