@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 import ilqg_rs
-from conftest import MODEL_FIELDS, random_controller, random_model
+from problems import MODEL_FIELDS, random_controller, random_model
 
 n = m = 3
 T = 2

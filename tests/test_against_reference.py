@@ -5,15 +5,15 @@ fit outputs, backward outputs, KL and solve_eta to a relative 1e-8 of each array
 (eta to 1e-6). The problems are seeded random ones at the paper's size (n = m = 7, N = 40)
 and T in {1, 3, 10}: noisy samples of a random linear-Gaussian system under a random
 linear-Gaussian controller, with a quadratic-plus-noise cost, and the kinematic arm's shape
-(``conftest.kinematic_problem``).
+(``problems.kinematic_problem``).
 """
 
 import numpy as np
 import pytest
 
 import ilqg_rs
-from conftest import MODEL_FIELDS, kinematic_problem, random_controller, spd
 from ilqg_rs import reference as ref
+from problems import MODEL_FIELDS, kinematic_problem, random_controller, spd
 
 N, n, m = 40, 7, 7
 HORIZONS = [1, 3, 10]
@@ -256,7 +256,7 @@ def test_one_paper_update_agrees(T):
 
 
 def kinematic(T, seed):
-    """``conftest.kinematic_problem`` fitted by the reference, with the "no move" controller
+    """``problems.kinematic_problem`` fitted by the reference, with the "no move" controller
     (K = 0, k = x0, cov = I) that explored it: at small eta Q_uu has a condition number of
     ~1e10, which tests the numerics of both backward passes."""
     X, U, costs, x0 = kinematic_problem(T, seed, N=N, n=n)

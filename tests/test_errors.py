@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-from conftest import MODEL_FIELDS, random_controller, random_model, spd
+from problems import MODEL_FIELDS, random_controller, random_model, spd
 
 NAN, INF = float("nan"), float("inf")
 

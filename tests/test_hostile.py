@@ -27,7 +27,7 @@ from hypothesis.extra import numpy as hnp
 
 import hostile_cases as H
 import ilqg_rs
-from conftest import MODEL_FIELDS
+from problems import MODEL_FIELDS
 
 ARRAY_SITES = [s for s in H.SITES if s.family == "array"]
 NUMBER_SITES = [s for s in H.SITES if s.family != "array"]

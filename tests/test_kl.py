@@ -1,7 +1,7 @@
 """Trajectory KL, state marginals and the eta search.
 
 KL(p_new(tau) || p_old(tau)) under the model's linear-Gaussian dynamics is checked two ways,
-both in NumPy: a Monte Carlo estimate (``conftest.monte_carlo_kl``: trajectories sampled from
+both in NumPy: a Monte Carlo estimate (``problems.monte_carlo_kl``: trajectories sampled from
 the new controller, averaging log p_new(u|x) - log p_old(u|x)), and the closed-form KL between
 the two joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T), written here.
 """
@@ -9,22 +9,22 @@ the two joint Gaussians of the whole trajectory (x_0, u_0, ..., x_T), written he
 import numpy as np
 import pytest
 
-import conftest
 import ilqg_rs
-from conftest import monte_carlo_kl, sample_trajectories, spd
+import problems
+from problems import monte_carlo_kl, sample_trajectories, spd
 
 T, n, m = 3, 3, 2
 N_MC = 200_000
 
 
 def random_model(rng):
-    return ilqg_rs.LocalModel(**conftest.random_model(rng, T, n, m))
+    return ilqg_rs.LocalModel(**problems.random_model(rng, T, n, m))
 
 
 def random_controller(rng, base=None, spread=0.3):
     """A random controller, or one ``spread`` away from ``base``."""
     if base is None:
-        return ilqg_rs.LinearGaussian(*conftest.random_controller(rng, T, n, m, gain=0.4, floor=0.5))
+        return ilqg_rs.LinearGaussian(*problems.random_controller(rng, T, n, m, gain=0.4, floor=0.5))
     K = base.K + spread * rng.standard_normal((T, m, n))
     k = base.k + spread * rng.standard_normal((T, m))
     cov = np.stack([c @ (np.eye(m) + spread * spd(rng, m, 0.1)) for c in base.cov])

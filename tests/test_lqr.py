@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-from conftest import random_controller, random_model, spd
+from problems import random_controller, random_model, spd
 
 # ---------------------------------------------------------------------------------------------
 # problems

@@ -18,8 +18,8 @@ import sys
 import numpy as np
 import pytest
 
-import conftest
-from conftest import kinematic_problem, monte_carlo_kl, spd
+import problems
+from problems import kinematic_problem, monte_carlo_kl, spd
 
 _PATH = pathlib.Path(__file__).resolve().parent.parent / "python" / "ilqg_rs" / "reference"
 
@@ -44,7 +44,7 @@ ref = _load_reference()
 
 
 def random_controller(rng, T, n, m, **options):
-    return ref.RefLinearGaussian(*conftest.random_controller(rng, T, n, m, **options))
+    return ref.RefLinearGaussian(*problems.random_controller(rng, T, n, m, **options))
 
 
 class LQRProblem:
@@ -506,7 +506,7 @@ def test_fit_rejects_bad_input():
 
 
 def random_model(rng, T, n, m, **options):
-    return ref.RefLocalModel(**conftest.random_model(rng, T, n, m, **options))
+    return ref.RefLocalModel(**problems.random_model(rng, T, n, m, **options))
 
 
 @pytest.mark.parametrize("T,n,m,seed", [(1, 2, 2, 0), (4, 3, 2, 1), (8, 4, 3, 2)])

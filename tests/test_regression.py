@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import ilqg_rs
-from conftest import spd
+from problems import spd
 
 
 def symmetric(rng, k):

@@ -6,7 +6,8 @@ The generators return arrays (a tuple or a dict of fields) so that each test bui
 checks: ``ilqg_rs.LinearGaussian(*controller)``, ``ilqg_rs.LocalModel(**model)`` or the NumPy
 reference's ``RefLinearGaussian``/``RefLocalModel``. Nothing here imports ``ilqg_rs``, so
 ``tests/test_reference.py`` runs the reference without the compiled core. The test files import
-these functions (``from conftest import ...``; pytest puts ``tests/`` on ``sys.path``).
+these functions (``from problems import ...``; pytest puts ``tests/`` on ``sys.path``, and so does
+running ``python tests/hostile_cases.py``).
 """
 
 from __future__ import annotations
