@@ -6,6 +6,8 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
+from ilqg_rs.tables import _symbol
+
 
 def learning_curve(history: Any, ax=None, label: str | None = None, tolerance: bool = True):
     """Noise-free distance (mm, log scale) before the first and after each iteration.
@@ -128,9 +130,6 @@ def _value_label(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-_SYMBOLS = {"epsilon": "ε", "alpha": "α", "cov_ini": "cov_ini", "v": "v"}
-
-
 def _compact(value: Any) -> str:
     """A short tick label: ``1e-05`` as ``1e-5``, ``10000`` as ``1e4``."""
     if isinstance(value, (int, float)) and not isinstance(value, bool) and value != 0:
@@ -195,8 +194,8 @@ def success_heatmap(
         rate, ok, runs = rate[order], ok[order], runs[order]
         image = ax.imshow(rate.to_numpy(dtype=float), vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
         ax.set_xticks(range(len(order)), [_compact(c) for c in order])
-        ax.set_xlabel(_SYMBOLS.get(columns, columns))
-        ax.set_title(f"{_SYMBOLS.get(blocks, blocks)} = {_compact(block)}", fontsize=10)
+        ax.set_xlabel(_symbol(columns))
+        ax.set_title(f"{_symbol(blocks)} = {_compact(block)}", fontsize=10)
         # The outer row parameter's groups, separated by a line.
         outer = [idx[0] if isinstance(idx, tuple) else idx for idx in rate.index]
         for i in range(1, len(outer)):
@@ -204,7 +203,7 @@ def success_heatmap(
                 ax.axhline(i - 0.5, color="white", linewidth=2)
         if k == 0:
             labels = [
-                "  ".join(f"{_SYMBOLS.get(name, name)}={_compact(v)}" for name, v in zip(rows, idx, strict=True))
+                "  ".join(f"{_symbol(name)}={_compact(v)}" for name, v in zip(rows, idx, strict=True))
                 for idx in (i if isinstance(i, tuple) else (i,) for i in rate.index)
             ]
             ax.set_yticks(range(len(rate.index)), labels, fontsize=8)

@@ -35,6 +35,27 @@ __all__ = [
 #: The columns that make a setting of the paper's grid.
 TABLE_AXES = ("cov_ini", "v", "epsilon", "alpha")
 
+#: How the tables and the plots write each parameter of the grid: (text, for Markdown and plot
+#: labels; LaTeX math, without the dollars). Any other name is written as it is.
+_SYMBOLS = {
+    "cov_ini": ("cov_ini", r"\Sigma_\mathrm{ini}"),
+    "v": ("v", "v"),
+    "epsilon": ("ε", r"\epsilon"),
+    "alpha": ("α", r"\alpha"),
+}
+
+
+def _symbol(name: str) -> str:
+    """The parameter ``name`` as the Markdown tables and the plots write it (``"ε"`` for
+    ``"epsilon"``); other names as they are."""
+    return _SYMBOLS[name][0] if name in _SYMBOLS else name
+
+
+def _latex_symbol(name: str) -> str:
+    """The parameter ``name`` for a LaTeX table: math for a parameter of the grid, else the
+    name escaped as text."""
+    return f"${_SYMBOLS[name][1]}$" if name in _SYMBOLS else _latex(str(name))
+
 
 def summarize(frame, by: Sequence[str] = TABLE_AXES, situation: str | None = None):
     """One row per setting (aggregated over seeds).
@@ -233,7 +254,7 @@ def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
     cells are bold (when ``bold``). A legend and the count of converged settings follow.
     """
     names = list(table.index.names)
-    header = [_md(name) for name in names] + [f"α = {_label(a)}" for a in table.columns]
+    header = [_symbol(name) for name in names] + [f"{_symbol('alpha')} = {_label(a)}" for a in table.columns]
     lines = []
     if title:
         lines += [f"**{title}**", ""]
@@ -283,7 +304,6 @@ def _legend(table) -> str:
 
 
 _LATEX_SPECIAL = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}"}
-_LATEX_NAMES = {"cov_ini": r"$\Sigma_\mathrm{ini}$", "v": "$v$", "epsilon": r"$\epsilon$", "alpha": r"$\alpha$"}
 
 
 def _latex_number(value: Any) -> str:
@@ -313,8 +333,8 @@ def to_latex(table, caption: str | None = None, label: str | None = None, bold: 
         label: ``\label{...}``, if given.
     """
     names = list(table.index.names)
-    header = [_LATEX_NAMES.get(name, _latex(str(name))) for name in names]
-    header += [f"$\\alpha = {_latex_number(a)}$" for a in table.columns]
+    header = [_latex_symbol(name) for name in names]
+    header += [f"${_SYMBOLS['alpha'][1]} = {_latex_number(a)}$" for a in table.columns]
     lines = [
         r"\begin{table}",
         r"\centering",
@@ -337,10 +357,6 @@ def to_latex(table, caption: str | None = None, label: str | None = None, bold: 
         lines.append(rf"\label{{{label}}}")
     lines.append(r"\end{table}")
     return "\n".join(lines)
-
-
-def _md(name: str) -> str:
-    return {"cov_ini": "cov_ini", "v": "v", "epsilon": "ε", "alpha": "α"}.get(name, name)
 
 
 def style_table_i(table, caption: str | None = None):
