@@ -19,7 +19,6 @@ Two modes share one interface:
 from __future__ import annotations
 
 import collections
-import dataclasses
 import numbers
 import os
 from collections.abc import Sequence
@@ -28,10 +27,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
-from ilqg_rs._core import LinearGaussian
+from ilqg_rs.envs._checks import _finite_array
+from ilqg_rs.envs.kinematics import _Chain, tool_geometry
 from ilqg_rs.envs.noise import MeasurementNoise, NoiseSource
+from ilqg_rs.envs.rollouts import Rollouts, controller_horizon
+from ilqg_rs.envs.servos import ServoPhysics
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
@@ -67,145 +68,6 @@ _SITUATIONS = {
 }
 
 _MODES = ("kinematic", "physics")
-
-# Simulated values (steps x state size) stored per call of mujoco.rollout: 8 bytes each.
-_VALUES_PER_CALL = 2**21
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Rollouts:
-    """A batch of ``N`` rollouts of horizon ``T`` (``n`` joints, ``P`` tool points).
-
-    ``states``, ``distances`` and ``tool_points`` are what the arm reports (with the
-    environment's measurement noise, if any): the learner's view. The ``true_`` fields are the
-    simulation's truth, for tests and benchmarks; without noise they equal the measured ones.
-
-    Attributes:
-        states: (N, T+1, n) measured joint angles, degrees; ``states[:, 0]`` is the start pose.
-        actions: (N, T, m) commanded joint angles, degrees.
-        distances: (N, T+1) mean measured tool-point-to-target distance of each state, mm.
-        tool_points: (N, T+1, P, 3) measured tool points in the base frame, mm.
-        true_states: (N, T+1, n) the joint angles reached, degrees.
-        true_tool_points: (N, T+1, P, 3) the tool points reached, mm.
-        true_distances: (N, T+1) their mean distance to the targets, mm.
-        durations: (N,) seconds of motion of each rollout on one arm: the move back to the
-            start from where the previous rollout ended, then its T moves
-            (:meth:`IiwaPositioning.move_duration`).
-    """
-
-    states: np.ndarray
-    actions: np.ndarray
-    distances: np.ndarray
-    tool_points: np.ndarray
-    true_states: np.ndarray
-    true_tool_points: np.ndarray
-    true_distances: np.ndarray
-    durations: np.ndarray
-
-
-def _finite_array(name: str, value, shape: tuple) -> np.ndarray:
-    """A float64 C-order copy of ``value`` of the given shape, or a ``ValueError`` naming ``name``.
-
-    ``shape`` holds sizes, ``None`` for any size, and may start with ``...`` for any number
-    of leading dimensions.
-    """
-    leading = shape[:1] == (Ellipsis,)
-    fixed = shape[1:] if leading else shape
-    expected = "(" + ", ".join(["..."] * leading + ["any" if s is None else str(s) for s in fixed])
-    expected += ",)" if len(shape) == 1 else ")"
-    try:
-        arr = np.array(value, dtype=np.float64, order="C")
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a float array of shape {expected}") from exc
-    ndim_ok = arr.ndim >= len(fixed) if leading else arr.ndim == len(fixed)
-    tail = arr.shape[arr.ndim - len(fixed) :] if ndim_ok else ()
-    if not ndim_ok or any(s is not None and s != d for s, d in zip(fixed, tail, strict=True)):
-        raise ValueError(f"{name}: expected shape {expected}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or Inf")
-    return arr
-
-
-def _cross_matrices(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The cross-product matrix ``W`` of the unit ``axis`` (3,) and ``W @ W``: a turn by
-    ``angle`` about the axis is Rodrigues' ``I + sin W + (1 - cos) W^2`` (computed once per
-    joint)."""
-    wx = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return wx, wx @ wx
-
-
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, quat)
-    return mat.reshape(3, 3)
-
-
-class _Chain:
-    """Serial hinge chain from the base frame to a site, evaluated in NumPy (SI units).
-
-    Reproduces MuJoCo's ``mj_kinematics`` for the chain: each body is placed by its fixed
-    offset from its parent, then turned about its hinge's anchor by ``q - qpos0``.
-    """
-
-    def __init__(self, model: mujoco.MjModel, joint_ids: Sequence[int], site_id: int):
-        index_of = {int(j): i for i, j in enumerate(joint_ids)}
-        path = []
-        body = int(model.site_bodyid[site_id])
-        while body != 0:
-            path.append(body)
-            body = int(model.body_parentid[body])
-        path.reverse()
-        first = next((i for i, b in enumerate(path) if any(int(model.jnt_bodyid[j]) == b for j in joint_ids)), None)
-        if first is None:
-            raise ValueError("joint_names: none of the joints is on the path to the site")
-        # One step per hinge: move by ``rot @ offset``, then turn by ``A + sin B + (1 - cos) C``
-        # (Rodrigues' formula with the fixed rotation before the hinge multiplied in); each
-        # body's fixed offset and the hinges' anchors are folded into the offsets, so a pose
-        # costs a third of the NumPy calls of walking the bodies one by one.
-        t, r = np.zeros(3), np.eye(3)  # the fixed transform pending since the last hinge
-        offsets, turn_parts, joint_index, joint_zero = [], [], [], []
-        found = set()
-        for b in path[first:]:
-            t, r = t + r @ model.body_pos[b], r @ _quat_to_mat(model.body_quat[b])
-            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
-                name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
-                if j not in index_of:
-                    raise ValueError(f"joint_names: joint {name!r} moves the site but is not listed")
-                if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
-                    raise ValueError(f"joint_names: joint {name!r} is not a hinge")
-                anchor = model.jnt_pos[j].copy()
-                wx, wx2 = _cross_matrices(model.jnt_axis[j].copy())
-                offsets.append(t + r @ anchor)
-                turn_parts.append((r, r @ wx, r @ wx2))
-                joint_index.append(index_of[j])
-                joint_zero.append(float(model.qpos0[model.jnt_qposadr[j]]))
-                t, r = -anchor, np.eye(3)
-                found.add(j)
-        missing = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joint_ids if j not in found]
-        if missing:
-            raise ValueError(f"joint_names: {missing} do not move the site")
-        # The body at `first` has a listed hinge, so there is at least one step.
-        self._offsets = offsets
-        self._turn_parts = tuple(np.array([parts[k] for parts in turn_parts]) for k in range(3))
-        self._joint_index = np.array(joint_index, dtype=np.intp)
-        self._joint_zero = np.array(joint_zero)
-        self._last = (t + r @ model.site_pos[site_id], r @ _quat_to_mat(model.site_quat[site_id]))
-
-    def pose(self, q: np.ndarray):
-        """Site pose in the base frame for joint angles ``q`` (..., n) radians.
-
-        Returns ``(position (..., 3) metres, rotation (..., 3, 3))``.
-        """
-        angles = q[..., self._joint_index] - self._joint_zero
-        a, b, c = self._turn_parts
-        # Every hinge's turn at once, (..., hinges, 3, 3).
-        turns = a + np.sin(angles)[..., None, None] * b + (1.0 - np.cos(angles))[..., None, None] * c
-        pos, rot = self._offsets[0] + np.zeros((*q.shape[:-1], 3)), turns[..., 0, :, :]
-        for k in range(1, len(self._offsets)):
-            pos = pos + rot @ self._offsets[k]
-            rot = rot @ turns[..., k, :, :]
-        offset, last = self._last
-        return pos + rot @ offset, rot @ last
 
 
 class IiwaPositioning:
@@ -315,27 +177,11 @@ class IiwaPositioning:
                 f"x0: joints {list(np.nonzero(outside)[0] + 1)} are outside the "
                 f"joint limits {self.joint_limits.tolist()} degrees"
             )
-        if np.ndim(tcp_offset) == 0:
-            tcp = np.array([0.0, 0.0, 1.0]) * _finite_array("tcp_offset", tcp_offset, ())
-        else:
-            tcp = _finite_array("tcp_offset", tcp_offset, (3,))
-        #: (3,) mm, the TCP in the flange frame.
-        self.tcp_offset = tcp
-        #: (P, 3) mm, the tool points in the flange frame.
-        self.tool_offsets = (
-            tcp[None].copy() if tool_points is None else _finite_array("tool_points", tool_points, (None, 3))
+        #: (3,) mm, the TCP in the flange frame; (P, 3) mm, the tool points in the flange frame;
+        #: (P, 3) mm, their targets in the base frame.
+        self.tcp_offset, self.tool_offsets, self.target_points = tool_geometry(
+            self.target, tcp_offset, tool_points, target_points
         )
-        n_points = self.tool_offsets.shape[0]
-        if n_points == 0:
-            raise ValueError("tool_points: expected shape (P, 3) with P >= 1, got (0, 3)")
-        if target_points is None:
-            if n_points > 1:
-                raise ValueError(
-                    f"target_points: required with {n_points} tool_points (expected shape ({n_points}, 3))"
-                )
-            self.target_points = self.target[None].copy()
-        else:
-            self.target_points = _finite_array("target_points", target_points, (n_points, 3))
 
         if not (isinstance(settle_time, numbers.Real) and np.isfinite(settle_time) and settle_time > 0):
             raise ValueError(f"settle_time: expected a positive number of seconds, got {settle_time}")
@@ -369,9 +215,10 @@ class IiwaPositioning:
         # Measured tool points of the states this environment reported, by state: what the arm
         # reported for that pose (distance() and tool_points() of a reported state return it).
         self._measured: collections.OrderedDict[bytes, np.ndarray] = collections.OrderedDict()
-        self._pool: Any = None  # mujoco.rollout.Rollout, made on the first batched physics call
+        # The servos' simulation (physics mode).
+        self._servos: ServoPhysics | None = None
         if mode == "physics":
-            self._setup_physics()
+            self._servos = ServoPhysics(self.model, self._joint_ids, self.joint_names, self.settle_time, self.n_threads)
         if between_rollouts not in ("return", "stay"):
             raise ValueError(f"between_rollouts: expected 'return' or 'stay', got {between_rollouts!r}")
         self.between_rollouts: str = between_rollouts
@@ -519,25 +366,8 @@ class IiwaPositioning:
         ``step(controller.act(t, x[None], noise[i, t][None])[0])``; the environment's own
         current state is left untouched.
         """
-        n, m = self.state_dim, self.action_dim
-        trusted = isinstance(controller, LinearGaussian)
-        if trusted:
-            # The core's controller knows its sizes and never acts with NaN/Inf.
-            horizon = controller.horizon
-            if (controller.action_dim, controller.state_dim) != (m, n):
-                raise ValueError(
-                    f"controller: expected (T, {m}, {n}), got (T, {controller.action_dim}, {controller.state_dim})"
-                )
-        else:
-            gains = np.asarray(controller.K)
-            if gains.ndim != 3 or gains.shape[1:] != (m, n) or gains.shape[0] < 1:
-                raise ValueError(f"controller.K: expected shape (T, {m}, {n}), got {gains.shape}")
-            horizon = gains.shape[0]
-            for attr, shape in (("k", (horizon, m)), ("cov", (horizon, m, m))):
-                if np.shape(getattr(controller, attr)) != shape:
-                    raise ValueError(
-                        f"controller.{attr}: expected shape {shape}, got {np.shape(getattr(controller, attr))}"
-                    )
+        m = self.action_dim
+        horizon, trusted = controller_horizon(controller, self.state_dim, m)
         noise = _finite_array("noise", noise, (None, horizon, m))
         batch = noise.shape[0]
         if batch < 1:
@@ -622,9 +452,8 @@ class IiwaPositioning:
 
     def close(self) -> None:
         """Stop the simulation threads (physics mode); the environment is unusable after."""
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
+        if self._servos is not None:
+            self._servos.close()
 
     def __enter__(self) -> IiwaPositioning:
         return self
@@ -656,87 +485,14 @@ class IiwaPositioning:
             raise ValueError(f"{argument}: {name!r} is not in {self.model_path}")
         return index
 
-    def _setup_physics(self) -> None:
-        """Map joints to their position servos and start the rollout thread pool."""
-        model = self.model
-        actuators = []
-        for j, name in zip(self._joint_ids, self.joint_names, strict=True):
-            found = [
-                a
-                for a in range(model.nu)
-                if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == j
-            ]
-            if len(found) != 1:
-                raise ValueError(
-                    f"model_path: joint {name!r} needs exactly one actuator for physics mode, found {len(found)}"
-                )
-            a = found[0]
-            kp = model.actuator_gainprm[a, 0]
-            servo = (
-                model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
-                and kp > 0
-                and np.isclose(model.actuator_biasprm[a, 1], -kp)
-                and model.actuator_gear[a, 0] == 1.0
-            )
-            if not servo:
-                raise ValueError(
-                    f"model_path: the actuator of joint {name!r} is not a position servo (ctrl = joint angle)"
-                )
-            actuators.append(a)
-        self._actuator_ids = np.array(actuators)
-        self._qpos_adr = model.jnt_qposadr[self._joint_ids]
-        self._state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        # mj_getState lays the state out in the order of the mjtState bits: time, qpos, ...
-        self._qpos_offset = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_TIME)
-        self._settle_steps = max(1, round(self.settle_time / model.opt.timestep))
-        threads = self.n_threads if self.n_threads > 1 else 0  # 0: run on the calling thread
-        self._pool = mj_rollout.Rollout(nthread=threads)
-        self._datas = [mujoco.MjData(model) for _ in range(max(1, threads))]
-        self._ctrl0 = mujoco.MjData(model).ctrl.copy()
-
     def _rest_state(self, x_deg: np.ndarray) -> np.ndarray:
         """Full physics state of the arm at rest at ``x_deg`` (servos holding it)."""
-        data = mujoco.MjData(self.model)
-        data.qpos[self._qpos_adr] = np.radians(x_deg)
-        state = np.empty(mujoco.mj_stateSize(self.model, self._state_spec))
-        mujoco.mj_getState(self.model, data, state, self._state_spec)
-        return state
+        assert self._servos is not None  # physics mode
+        return self._servos.rest_state(x_deg)
 
     def _move(self, sim: np.ndarray, start: np.ndarray, command: np.ndarray):
-        """Simulate one move for a batch of arms.
-
-        Args:
-            sim: (B, nstate) full physics states.
-            start: (B, n) current joint angles, degrees (the ramp's start).
-            command: (B, n) commanded joint angles, degrees.
-
-        The servo targets go from ``start`` to ``command`` in a straight line in joint space,
-        all joints arriving together at ``relative_velocity`` of the speed limit of the
-        slowest, then stay at
-        ``command`` for ``settle_time``. Each arm is read after its own ramp plus settle time,
-        so an arm's result does not depend on the rest of the batch.
-
-        Returns ``(sim (B, nstate), joints (B, n) degrees)`` after the move.
-        """
-        dt = self.model.opt.timestep
-        delta = command - start
-        duration = np.max(np.abs(delta) / (self.max_joint_speed * self.relative_velocity), axis=1)
-        # rounded first so that a ramp of exactly k steps is not made k + 1 by float error
-        ramp_steps = np.ceil(np.round(duration / dt, 9)).astype(int)
-        total_steps = ramp_steps + self._settle_steps
-        # the rollout stores every step of every arm: bound that memory by batching the arms
-        per_call = max(8 * len(self._datas), _VALUES_PER_CALL // (total_steps.max() * sim.shape[1]))
-        final = np.empty_like(sim)
-        for lo in range(0, len(sim), per_call):
-            rows = slice(lo, lo + per_call)
-            steps = np.arange(1, total_steps[rows].max() + 1)
-            fraction = np.minimum(1.0, steps / np.maximum(ramp_steps[rows], 1)[:, None])
-            targets = start[rows, None, :] + fraction[..., None] * delta[rows, None, :]
-            ctrl = np.tile(self._ctrl0, (*targets.shape[:2], 1))
-            ctrl[..., self._actuator_ids] = np.radians(targets)
-            out, _ = self._pool.rollout(
-                self.model, self._datas, sim[rows], ctrl, initial_warmstart=np.zeros((len(ctrl), self.model.nv))
-            )
-            final[rows] = out[np.arange(len(ctrl)), total_steps[rows] - 1]
-        joints = np.degrees(final[:, self._qpos_offset + self._qpos_adr])
-        return final, joints
+        """Simulate one move for a batch of arms (:meth:`ServoPhysics.move` at
+        ``relative_velocity`` of the speed limits). Returns ``(sim (B, nstate), joints (B, n)
+        degrees)`` after the move."""
+        assert self._servos is not None  # physics mode
+        return self._servos.move(sim, start, command, self.max_joint_speed * self.relative_velocity)
