@@ -34,10 +34,8 @@ from it.
 from __future__ import annotations
 
 import collections
-import contextlib
 import math
 import numbers
-import socket
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -45,36 +43,14 @@ from typing import Any
 import numpy as np
 
 from ilqg_rs.arm import protocol as kst
-from ilqg_rs.arm.protocol import (
-    ArmConnectionError,
-    ArmError,
-    ArmNak,
-    ArmProtocolError,
-    ArmStartMismatch,
-    ArmTimeout,
-    LineReader,
-)
+from ilqg_rs.arm._envelope import checked_envelope, describe_envelope, toward, wire_radians
+from ilqg_rs.arm._link import _N_JOINTS, KstLink
+from ilqg_rs.arm.protocol import ArmError, ArmProtocolError, ArmStartMismatch, ArmTimeout
 from ilqg_rs.envs.iiwa import IiwaPositioning
 
 __all__ = ["KstArm"]
 
-_N_JOINTS = 7
 _EEF_FRAMES = ("flange", "tcp")
-#: A joint reading beyond a full turn (radians) is not a reading.
-_JOINT_BOUND = 2 * math.pi
-#: A position beyond 100 m (mm) is not a reading of this arm.
-_POSITION_BOUND = 1e5
-#: Degrees: two joint readings this close are an arm standing still.
-_SETTLED = 0.005
-_ENVELOPE_FIELDS = ("low", "high", "max_step", "center", "max_distance", "mode")
-
-
-def _refusal(message: str) -> Exception:
-    """The envelope's own refusal type when the core has it, else ``ValueError``."""
-    import ilqg_rs
-
-    kind = getattr(ilqg_rs, "EnvelopeViolation", ValueError)
-    return kind(message)
 
 
 def _positive(name: str, value: Any, *, allow_zero: bool = False, at_most: float | None = None) -> float:
@@ -90,17 +66,7 @@ def _positive(name: str, value: Any, *, allow_zero: bool = False, at_most: float
     return float(value)
 
 
-def _describe_envelope(envelope: Any) -> dict[str, Any]:
-    """The envelope's parameters as plain values (its type name when it has none of them)."""
-    described: dict[str, Any] = {}
-    for name in _ENVELOPE_FIELDS:
-        value = getattr(envelope, name, None)
-        if value is not None:
-            described[name] = value if isinstance(value, str) else np.asarray(value, dtype=np.float64).tolist()
-    return described or {"type": type(envelope).__qualname__}
-
-
-class KstArm:
+class KstArm(KstLink):
     """A KUKA LBR iiwa 14 over the KST TCP protocol, as an ``ilqg_rs`` environment.
 
     Args:
@@ -262,10 +228,8 @@ class KstArm:
             )
         self.envelope = envelope
 
-        self._sock: socket.socket | None = None
-        self._reader: LineReader | None = None
-        self._failed: BaseException | None = None  # the error that closed the link
-        self._x: np.ndarray | None = None  # last measured joints, degrees
+        self._init_link()
+        self._x = None  # last measured joints, degrees
         self._pose: tuple[np.ndarray, np.ndarray] | None = None  # last reported (pos mm, rot)
         self._last_target: np.ndarray | None = None  # last joint target sent, degrees (wire value)
         self._cache: collections.OrderedDict[bytes, np.ndarray] = collections.OrderedDict()
@@ -279,15 +243,6 @@ class KstArm:
         #: Seconds of motion measured so far: from each ``doPTPinJS``'s acknowledgement to the
         #: end of its move, in the controller's time (divided by ``time_scale``).
         self.motion_time = 0.0
-        #: Whether the last exchange was with the server's main thread (see :meth:`_exchange`).
-        self._after_main = False
-        # The move in progress (from, to degrees, and the seconds allowed for it), for _locate.
-        self._in_motion = False
-        self._moving_from: np.ndarray | None = None
-        self._moving_to: np.ndarray | None = None
-        self._motion_budget = 0.0
-        #: What the client learned about the arm after its last failure (see :meth:`_locate`).
-        self.located: str | None = None
         if connect:
             self.connect()
 
@@ -298,17 +253,7 @@ class KstArm:
 
     @envelope.setter
     def envelope(self, envelope: Any) -> None:
-        self._envelope = self._checked_envelope(envelope)
-
-    @staticmethod
-    def _checked_envelope(envelope: Any) -> Any:
-        if not (callable(getattr(envelope, "apply", None)) and callable(getattr(envelope, "contains", None))):
-            raise ValueError("envelope: expected an object with apply(u, x) and contains(u, x)")
-        for name in ("low", "high"):
-            bound = getattr(envelope, name, None)
-            if bound is not None and np.shape(bound) != (_N_JOINTS,):
-                raise ValueError(f"envelope: expected {_N_JOINTS} joints, its {name} has shape {np.shape(bound)}")
-        return envelope
+        self._envelope = checked_envelope(envelope)
 
     # ---------------------------------------------------------------- connection
 
@@ -338,26 +283,7 @@ class KstArm:
         """
         if self._sock is not None:
             raise ArmError("connect: already connected")
-        deadline = time.monotonic() + self.connect_timeout
-        last_error: OSError | None = None
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise ArmConnectionError(
-                    f"cannot connect to {self.host}:{self.port} within {self.connect_timeout:g} s ({last_error}). "
-                    "Is the server application running on the pendant? It ends after a client's 'end' or "
-                    f"fault, and when no client connects within {kst.ACCEPT_WINDOW:g} s of its start: start it, "
-                    f"then connect within {kst.ACCEPT_WINDOW:g} s"
-                )
-            try:
-                sock = socket.create_connection((self.host, self.port), timeout=remaining)
-                break
-            except OSError as exc:  # refused (not listening yet), unreachable, timed out
-                last_error = exc
-                time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock, self._reader, self._failed = sock, LineReader(sock), None
-        self._after_main, self.located = False, None
+        self._open()
         reconnecting = self._x is not None
         try:
             self._first_exchange(kst.encode_relative_velocity(self.relative_velocity))
@@ -379,35 +305,6 @@ class KstArm:
             raise
         return joints.copy()
 
-    def _first_exchange(self, line: str) -> None:
-        """The session's first command: a server that does not answer it in time is told apart
-        from one that answers late (the client waits as long again for a late reply)."""
-        self._send(line)
-        context = f"connected to {self.host}:{self.port}, but {line!r} got no reply within {self.reply_timeout:g} s"
-        try:
-            reply = self._read(self.reply_timeout, context, keep_on_timeout=True)
-        except ArmTimeout:
-            started = time.monotonic()
-            late = self._late_reply(self.reply_timeout)
-            if late is not None:
-                raise self._fail(
-                    ArmTimeout(
-                        f"{context}: its reply {late!r} came {self.reply_timeout + time.monotonic() - started:.3g} s "
-                        "after it was sent. The server answers, later than the client waits: give a longer reply "
-                        f"timeout (reply_timeout, --reply-timeout); {kst.RESTART_ADVICE}"
-                    )
-                ) from None
-            raise self._fail(
-                ArmTimeout(
-                    f"{context}, nor within {self.reply_timeout:g} s more: the server does not answer. It serves one "
-                    "connection per start and never answers another, so an earlier client (or a dropped link) may "
-                    "have used it up, or the application is stuck. Restart the server application on the pendant "
-                    f"and connect within {kst.ACCEPT_WINDOW:g} s"
-                )
-            ) from None
-        self._after_main = line.startswith(kst.MAIN_THREAD_WORDS)
-        self._check_ack(line, reply)
-
     def _check_near(self, joints: np.ndarray, expected: np.ndarray, what: str) -> None:
         error = np.abs(joints - expected)
         if not np.max(error) <= self.start_tolerance:
@@ -424,21 +321,6 @@ class KstArm:
         """Sends ``end`` (the KST application then stops) and closes the socket. Idempotent."""
         self._close_socket(send_end=True)
 
-    def _close_socket(self, send_end: bool) -> None:
-        sock, self._sock, self._reader = self._sock, None, None
-        if sock is None:
-            return
-        try:
-            if send_end:
-                sock.settimeout(min(1.0, self.reply_timeout))
-                sock.sendall(b"end\n")
-        except OSError:
-            pass
-        finally:
-            with contextlib.suppress(OSError):
-                sock.shutdown(socket.SHUT_RDWR)
-            sock.close()
-
     def __enter__(self) -> KstArm:
         if self._sock is None and self._failed is None and self._x is None:
             self.connect()
@@ -446,12 +328,6 @@ class KstArm:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-    def __del__(self):
-        sock = getattr(self, "_sock", None)
-        if sock is not None:
-            with contextlib.suppress(OSError):
-                sock.close()
 
     def __repr__(self) -> str:
         state = "connected" if self.connected else "closed"
@@ -478,205 +354,8 @@ class KstArm:
             "model_sha256": model["model_sha256"],
             "joint_names": model["joint_names"],
             "site": model["site"],
-            "envelope": _describe_envelope(self.envelope),
+            "envelope": describe_envelope(self.envelope),
         }
-
-    # ---------------------------------------------------------------- exchanges
-
-    def _fail(self, error: ArmError) -> ArmError:
-        """Closes the link after ``error`` and returns it. While the link is up the client
-        sends ``end`` first, so that the server application ends instead of waiting for a
-        client that is gone (a move in progress still finishes). During a move (its target
-        sent, its end or its readings not yet received) the client first asks where the arm is
-        (:meth:`_locate`) and adds the answer to the message; it sends nothing else."""
-        if self._in_motion and self._sock is not None and not isinstance(error, ArmConnectionError):
-            self._in_motion = False
-            self.located = self._locate()
-            error.args = (f"{error}. {self.located}",)
-        self._failed = error
-        self._close_socket(send_end=not isinstance(error, ArmConnectionError))
-        return error
-
-    def _locate(self) -> str:
-        """Where the arm is after a lost, late or unexpected reply during a move, for the
-        operator: the joints read with ``getJointsPositions`` (answered by the server's reading
-        thread, whatever its main thread does) until two readings agree, for at most the
-        move's timeout. No move and no other command is sent again: a second copy of a command
-        the server did receive could move the arm twice. Lines that are not a joint reading
-        (late or duplicate replies) are counted, never taken as data. The last reading becomes
-        :attr:`last_measured`."""
-        sock, reader = self._sock, self._reader
-        assert sock is not None and reader is not None  # the caller checked the link
-        start, goal = self._moving_from, self._moving_to
-        deadline = time.monotonic() + self._motion_budget
-        poll = min(0.5, max(0.05, 0.5 * self.time_scale))  # seconds between readings
-        strays: list[str] = []
-        previous: np.ndarray | None = None
-        asked = f"Nothing was sent again; asked where the arm is ({kst.CMD_GET_JOINTS})"
-        while True:
-            try:
-                sock.settimeout(self.reply_timeout)
-                sock.sendall(kst.CMD_GET_JOINTS.encode("ascii") + b"\n")
-                reply_deadline = time.monotonic() + self.reply_timeout
-                reading = None
-                while reading is None:
-                    line = reader.read_line(max(0.0, reply_deadline - time.monotonic()))
-                    try:
-                        reading = np.degrees(kst.parse_fields(line, _N_JOINTS, bound=_JOINT_BOUND))
-                    except ArmProtocolError:
-                        strays.append(line)
-            except (OSError, ArmError) as exc:
-                where = "" if previous is None else f" (it last read {np.round(previous, 3).tolist()} degrees)"
-                return (
-                    f"{asked}: no answer ({exc}){where}{self._strays(strays)}. The arm may still be moving, or "
-                    "make the move it was sent: watch it and stop it on the pendant if needed (KST has no word "
-                    "to stop a move)"
-                )
-            self._x = reading
-            if previous is not None and np.max(np.abs(reading - previous)) <= _SETTLED:
-                break
-            if time.monotonic() >= deadline:
-                return (
-                    f"{asked}: it was still moving at {np.round(reading, 3).tolist()} degrees{self._strays(strays)}: "
-                    "watch it and stop it on the pendant if needed (KST has no word to stop a move)"
-                )
-            previous = reading
-            time.sleep(poll)
-        if goal is not None and np.max(np.abs(reading - goal)) <= self.arrival_tolerance:
-            verdict = "at the target of the move in progress (the move ran)"
-        elif start is not None and np.max(np.abs(reading - start)) <= self.arrival_tolerance:
-            verdict = "where the move in progress started (that move did not run)"
-        elif goal is not None:
-            verdict = f"{np.max(np.abs(reading - goal)):.3g} degrees from the target of the move in progress"
-        else:
-            verdict = "where it stopped"
-        return f"{asked}: it stands still at {np.round(reading, 3).tolist()} degrees, {verdict}{self._strays(strays)}"
-
-    @staticmethod
-    def _strays(strays: list[str]) -> str:
-        if not strays:
-            return ""
-        shown = ", ".join(repr(line) for line in strays[:3]) + (", ..." if len(strays) > 3 else "")
-        return (
-            f"; {len(strays)} late or unexpected replies arrived meanwhile ({shown}): the controller answers, "
-            "later than the client waited"
-        )
-
-    def _require_link(self) -> tuple[socket.socket, LineReader]:
-        if self._sock is None or self._reader is None:
-            cause = f" (closed after: {self._failed})" if self._failed is not None else ""
-            raise ArmConnectionError(f"not connected to {self.host}:{self.port}{cause}")
-        return self._sock, self._reader
-
-    def _send(self, line: str) -> None:
-        sock, reader = self._require_link()
-        stray = reader.unread()
-        if stray:
-            raise self._fail(
-                ArmProtocolError(
-                    f"before sending {line!r}: the controller sent {stray!r}, which answers nothing the client "
-                    "asked (a duplicate or late reply: the replies are out of step with the commands, so none "
-                    f"of them is taken as data); {kst.RESTART_ADVICE}"
-                )
-            )
-        try:
-            sock.settimeout(self.reply_timeout)
-            sock.sendall(line.encode("ascii") + b"\n")
-        except TimeoutError:
-            raise self._fail(ArmTimeout(f"sending {line!r} timed out; {kst.RESTART_ADVICE}")) from None
-        except OSError as exc:
-            raise self._fail(
-                ArmConnectionError(f"connection lost sending {line!r}: {exc}; {kst.RESTART_ADVICE}")
-            ) from exc
-
-    def _read(self, timeout: float, context: str, *, keep_on_timeout: bool = False) -> str:
-        """The next reply line within ``timeout``; ``nak`` is an :class:`ArmNak`. Every fault
-        closes the link, except a timeout with ``keep_on_timeout`` (the caller reports it)."""
-        _, reader = self._require_link()
-        try:
-            reply = reader.read_line(timeout)
-        except ArmTimeout:
-            if keep_on_timeout:
-                raise
-            raise self._fail(ArmTimeout(f"{context}: no reply within {timeout:g} s; {kst.RESTART_ADVICE}")) from None
-        except ArmError as exc:
-            raise self._fail(type(exc)(f"{context}: {exc}; {kst.RESTART_ADVICE}")) from exc
-        if reply.strip() == kst.NAK:
-            raise self._fail(
-                ArmNak(
-                    f"{context}: the controller answered 'nak' (the command raised an exception there: for a "
-                    "move, a target beyond the controller's own joint limits or a bad relative velocity; the "
-                    "application's log on the pendant says which) and attached its default tool again; "
-                    f"{kst.RESTART_ADVICE}"
-                )
-            )
-        return reply
-
-    def _late_reply(self, wait: float) -> str | None:
-        """The line that arrives within ``wait`` seconds after a reply did not come in time,
-        or None (read only to tell a slow server from a silent one)."""
-        _, reader = self._require_link()
-        try:
-            return reader.read_line(wait)
-        except ArmError:
-            return None
-
-    def _exchange(self, line: str, timeout: float) -> str:
-        """Sends ``line`` once and returns its reply within ``timeout`` seconds.
-
-        A command is never sent twice: a reply that does not come is a fault (:meth:`_fail`).
-        The server loses a command of its main thread (:data:`~ilqg_rs.arm.protocol.MAIN_THREAD_WORDS`)
-        that arrives between that thread's previous reply and its clearing of the command slot,
-        so two such commands never follow each other: a joint reading (answered by the reading
-        thread) goes between them."""
-        main = line.startswith(kst.MAIN_THREAD_WORDS)
-        if main and self._after_main:
-            self._query(kst.CMD_GET_JOINTS, _N_JOINTS, bound=_JOINT_BOUND)
-        self._send(line)
-        context = f"waiting for the reply to {line!r}"
-        try:
-            reply = self._read(timeout, context, keep_on_timeout=True)
-        except ArmTimeout:
-            why = (
-                " (the server loses a command of its main thread that arrives while it clears the previous one, "
-                "or it answers later than the client waits)"
-                if main
-                else ""
-            )
-            raise self._fail(
-                ArmTimeout(f"{context}: no reply within {timeout:g} s{why}; {kst.RESTART_ADVICE}")
-            ) from None
-        self._after_main = main
-        return reply
-
-    def _command_ack(self, line: str, timeout: float | None = None) -> None:
-        reply = self._exchange(line, self.reply_timeout if timeout is None else timeout)
-        self._check_ack(line, reply)
-
-    def _check_ack(self, line: str, reply: str) -> None:
-        if not reply.startswith(kst.ACK):
-            raise self._fail(ArmProtocolError(f"{line!r}: expected {kst.ACK!r}, got {reply!r}; {kst.RESTART_ADVICE}"))
-
-    def _query(self, line: str, count: int, bound: float | None = None) -> np.ndarray:
-        reply = self._exchange(line, self.reply_timeout)
-        try:
-            return kst.parse_fields(reply, count, line, bound=bound)
-        except ArmProtocolError as exc:
-            raise self._fail(ArmProtocolError(f"{exc}; {kst.RESTART_ADVICE}")) from None
-
-    def _read_joints(self) -> np.ndarray:
-        return np.degrees(self._query(kst.CMD_GET_JOINTS, _N_JOINTS, bound=_JOINT_BOUND))
-
-    def _read_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        values = self._query(kst.CMD_GET_EEF, 6)
-        if np.max(np.abs(values[:3])) > _POSITION_BOUND or np.max(np.abs(values[3:])) > _JOINT_BOUND:
-            raise self._fail(
-                ArmProtocolError(
-                    f"{kst.CMD_GET_EEF}: a position beyond {_POSITION_BOUND:g} mm or an angle beyond "
-                    f"{_JOINT_BOUND:.4g} rad: {values.tolist()}; {kst.RESTART_ADVICE}"
-                )
-            )
-        return values[:3].copy(), kst.abc_to_matrix(*values[3:])
 
     # ---------------------------------------------------------------- public commands
 
@@ -716,7 +395,7 @@ class KstArm:
         u = self._finite(u, "u")
         x = self._current() if x is None else self._finite(x, "x")
         safe = np.asarray(self.envelope.apply(u, x), dtype=np.float64).reshape(_N_JOINTS)
-        radians = self._wire_radians(safe, x)
+        radians = wire_radians(self.envelope, safe, x, self.decimals)
         return np.degrees(radians), [kst.encode_joint_target(radians, self.decimals), kst.CMD_PTP_JOINTS]
 
     def predicted_move_time(self, u, x=None) -> float:
@@ -762,7 +441,7 @@ class KstArm:
             commanded = self._last_target is not None and np.array_equal(self._last_target, self._wire_degrees(x0))
             if commanded and np.max(np.abs(x - x0)) <= self.start_tolerance:
                 break  # already commanded to x0 and there
-            waypoint = self._toward(x, x0)
+            waypoint = toward(self.envelope, x, x0)
             x = self._execute(waypoint, x)
             if waypoint is x0:
                 break
@@ -835,50 +514,11 @@ class KstArm:
     def _wire_degrees(self, u: np.ndarray) -> np.ndarray:
         return np.degrees(kst.quantize(np.radians(u), self.decimals))
 
-    def _wire_radians(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Radians with ``decimals`` decimals for the envelope-approved ``safe`` (degrees), each
-        joint rounded to the nearest wire value that keeps the command inside the envelope."""
-        step = 10.0**-self.decimals
-        rad = np.radians(safe)
-        wire = kst.quantize(rad, self.decimals)
-        if self.envelope.contains(np.degrees(wire), x):
-            return wire
-        for j in range(_N_JOINTS):
-            trial = safe.copy()  # the other joints at their approved values, degrees
-            choices = [wire[j]] + [float(f"{v:.{self.decimals}f}") for v in (wire[j] - step, wire[j] + step)]
-            choices.sort(key=lambda v: abs(v - rad[j]))
-            for value in choices:
-                trial[j] = np.degrees(value)
-                if self.envelope.contains(trial, x):
-                    wire[j] = value
-                    break
-            else:
-                raise _refusal(
-                    f"joint {j + 1}: no {self.decimals}-decimal radian value near {safe[j]:.6f} "
-                    "degrees lies inside the envelope"
-                )
-        if not self.envelope.contains(np.degrees(wire), x):
-            raise _refusal(f"the rounded command {np.degrees(wire).tolist()} degrees is outside the envelope")
-        return wire
-
-    def _toward(self, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """``goal`` if the envelope allows it from ``x``, else the farthest allowed point of
-        ``x + f (goal - x)`` for f = 1/2, 1/4, ..."""
-        if self.envelope.contains(goal, x):
-            return goal
-        fraction = 0.5
-        while fraction > 1e-4:
-            point = x + fraction * (goal - x)
-            if self.envelope.contains(point, x):
-                return point
-            fraction /= 2
-        raise _refusal(f"reset: the envelope allows no move from {x.tolist()} toward x0 {goal.tolist()} degrees")
-
     def _execute(self, safe: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Sends one move to the envelope-approved ``safe`` (degrees), each of its commands
         once, and measures the result. A fault from the target's ``jp_`` to the readings after
         the move is reported with where the arm is then (:meth:`_locate`)."""
-        radians = self._wire_radians(safe, x)
+        radians = wire_radians(self.envelope, safe, x, self.decimals)
         target = np.degrees(radians)
         predicted = kst.move_duration(x, target, self.relative_velocity, self.override)
         timeout = self.time_scale * self.move_margin * predicted + self.move_slack
