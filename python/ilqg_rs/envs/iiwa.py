@@ -29,10 +29,10 @@ import mujoco
 import numpy as np
 
 from ilqg_rs.envs._checks import _finite_array
-from ilqg_rs.envs.kinematics import _Chain, tool_geometry
+from ilqg_rs.envs._kinematics import _Chain, tool_geometry
+from ilqg_rs.envs._servos import ServoPhysics
 from ilqg_rs.envs.noise import MeasurementNoise, NoiseSource
 from ilqg_rs.envs.rollouts import Rollouts, controller_horizon
-from ilqg_rs.envs.servos import ServoPhysics
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
