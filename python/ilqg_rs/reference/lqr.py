@@ -20,7 +20,8 @@ class NotPositiveDefinite(ValueError):
 
 
 class _Problem:
-    """Everything of (model, prev) that does not depend on eta, computed once.
+    """Everything of (model, prev) that does not depend on eta, computed once (for the backward
+    pass here and the KL of :mod:`.kl`).
 
     ``P (T, m, m)`` = prev.cov^-1, ``MPM (T, d, d)`` = M'PM and ``MPk (T, d)`` = M'P k_old
     with ``M = [-K_old, I]``, ``logdet_old (T,)``; and the model arrays.
