@@ -32,6 +32,7 @@ __all__ = [
     "paper_table_i",
     "style_table_i",
     "summarize",
+    "symbol",
     "table_i",
     "to_latex",
     "to_markdown",
@@ -64,6 +65,27 @@ RESULT_COLUMNS = (
     "curve",
     "error",
 )
+
+#: How the tables and the plots write each parameter of the grid: (text, for Markdown and plot
+#: labels; LaTeX math, without the dollars). Any other name is written as it is.
+_SYMBOLS = {
+    "cov_ini": ("cov_ini", r"\Sigma_\mathrm{ini}"),
+    "v": ("v", "v"),
+    "epsilon": ("ε", r"\epsilon"),
+    "alpha": ("α", r"\alpha"),
+}
+
+
+def symbol(name: str) -> str:
+    """The parameter ``name`` as the Markdown tables and the plots write it (``"ε"`` for
+    ``"epsilon"``); other names as they are."""
+    return _SYMBOLS[name][0] if name in _SYMBOLS else name
+
+
+def _latex_symbol(name: str) -> str:
+    """The parameter ``name`` for a LaTeX table: math for a parameter of the grid, else the
+    name escaped as text."""
+    return f"${_SYMBOLS[name][1]}$" if name in _SYMBOLS else _latex(str(name))
 
 
 def summarize(frame, by: Sequence[str] = TABLE_AXES, situation: str | None = None):
@@ -263,7 +285,7 @@ def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
     cells are bold (when ``bold``). A legend and the count of converged settings follow.
     """
     names = list(table.index.names)
-    header = [_md(name) for name in names] + [f"α = {_label(a)}" for a in table.columns]
+    header = [symbol(name) for name in names] + [f"{symbol('alpha')} = {_label(a)}" for a in table.columns]
     lines = []
     if title:
         lines += [f"**{title}**", ""]
@@ -313,7 +335,6 @@ def _legend(table) -> str:
 
 
 _LATEX_SPECIAL = {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}"}
-_LATEX_NAMES = {"cov_ini": r"$\Sigma_\mathrm{ini}$", "v": "$v$", "epsilon": r"$\epsilon$", "alpha": r"$\alpha$"}
 
 
 def _latex_number(value: Any) -> str:
@@ -343,8 +364,8 @@ def to_latex(table, caption: str | None = None, label: str | None = None, bold: 
         label: ``\label{...}``, if given.
     """
     names = list(table.index.names)
-    header = [_LATEX_NAMES.get(name, _latex(str(name))) for name in names]
-    header += [f"$\\alpha = {_latex_number(a)}$" for a in table.columns]
+    header = [_latex_symbol(name) for name in names]
+    header += [f"${_SYMBOLS['alpha'][1]} = {_latex_number(a)}$" for a in table.columns]
     lines = [
         r"\begin{table}",
         r"\centering",
@@ -367,10 +388,6 @@ def to_latex(table, caption: str | None = None, label: str | None = None, bold: 
         lines.append(rf"\label{{{label}}}")
     lines.append(r"\end{table}")
     return "\n".join(lines)
-
-
-def _md(name: str) -> str:
-    return {"cov_ini": "cov_ini", "v": "v", "epsilon": "ε", "alpha": "α"}.get(name, name)
 
 
 def style_table_i(table, caption: str | None = None):
