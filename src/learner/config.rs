@@ -276,9 +276,8 @@ pub fn random_seed() -> u64 {
 }
 
 /// The smallest `cov_ini`: the precision of the exploration, down to the task model's reset to
-/// `1e-12 cov_ini`, stays finite in float64.
-const MIN_COV_INI: f64 = 1e-290;
-const _: () = assert!(1.0 / (super::exploration::RESET_FLOOR * MIN_COV_INI) < f64::MAX);
+/// `1e-12 cov_ini`, stays finite in float64 (checked where that floor is, in `exploration`).
+pub(super) const MIN_COV_INI: f64 = 1e-290;
 
 /// The fixed settings of a learner.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -13,7 +13,7 @@
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-use super::config::{Config, TaskConfig};
+use super::config::{Config, TaskConfig, MIN_COV_INI};
 use super::task::Reference;
 use crate::controller::LinearGaussian;
 use crate::dense::symmetrize;
@@ -28,6 +28,9 @@ pub const TOOL_NOISE_FLOOR: f64 = 100.0;
 /// The smallest exploration variance the task model's reset sets, relative to `cov_ini` (never
 /// zero: the covariance must stay positive definite).
 pub(super) const RESET_FLOOR: f64 = 1e-12;
+
+// The precision of the exploration at the smallest `cov_ini` and the reset's floor stays finite.
+const _: () = assert!(1.0 / (RESET_FLOOR * MIN_COV_INI) < f64::MAX);
 
 /// The task model's reset keeps the exploration's motion of the final tool points (rms) at
 /// least this fraction of the distance left. `exploration_distance` is sized for an arm whose
