@@ -22,6 +22,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::Learner;
 use crate::batch::Batch;
 use crate::controller::LinearGaussian;
 use crate::error::{invalid, Result};
@@ -202,6 +203,57 @@ impl Merged {
             ..*like
         }
         .with_weights(&self.weights)
+    }
+}
+
+/// Reused samples' total weight within this of a whole number counts as that number (under
+/// arm-like noise, 60 seeds of S and R: 1e-2 saved the first batch its known sample, 1e-6 did
+/// not, and the runs needed 38 (68) and 33 (58) rollouts against 38 (71) and 34 (68)).
+const WEIGHT_SLACK: f64 = 1e-2;
+
+/// The learner's memory of past samples: what it keeps, and what they weigh in the next fit.
+impl Learner {
+    /// Samples the reuse memory keeps: [`MEMORY`] batches of `n_samples`.
+    pub(super) fn memory_capacity(&self) -> usize {
+        MEMORY * self.config.n_samples
+    }
+
+    pub(super) fn remember(&mut self, entry: PastBatch) {
+        let capacity = self.memory_capacity();
+        remember(&mut self.past, entry, capacity);
+    }
+
+    /// Whether past samples join the next fit.
+    pub(super) fn reusing(&self) -> bool {
+        self.config.reuse > 0.0 && !self.past.is_empty()
+    }
+
+    /// The weights of the kept past samples under the current controller (empty without reuse).
+    pub fn reuse_weights(&self) -> Vec<f64> {
+        if !self.reusing() {
+            return Vec::new();
+        }
+        weights(&self.past, &self.controller, self.config.reuse, self.config.reuse_width, &self.config.action_units())
+    }
+
+    /// How many new samples the next batch needs: `n_samples`, less the whole part of the
+    /// reused samples' total weight, but at least `min_samples`.
+    pub fn batch_size(&self) -> usize {
+        self.batch_size_for(&self.reuse_weights())
+    }
+
+    /// [`Learner::batch_size`] given the past samples' weights.
+    pub(super) fn batch_size_for(&self, past_weights: &[f64]) -> usize {
+        let n = self.config.n_samples;
+        if !self.reusing() {
+            return n;
+        }
+        // A weight a hair below a whole number is that number: the start pose's rollout, measured
+        // off the commanded pose by the start's scatter (0.005 degrees per joint under arm-like
+        // noise), weighs 1 - 1e-5.
+        let prior = batch_credit(&self.past, past_weights) + WEIGHT_SLACK;
+        // Float-to-int casts saturate; the weight is finite and >= 0.
+        n.saturating_sub(prior.floor() as usize).max(self.config.min_samples).min(n)
     }
 }
 

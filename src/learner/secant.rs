@@ -112,6 +112,64 @@ impl SecantModel {
     }
 }
 
+/// The next secant step: the corrected model it is solved on, its epsilon, and the steps in a
+/// row before it that fell short.
+pub(super) struct NextSecant {
+    pub model: SecantModel,
+    pub epsilon: f64,
+    pub shortfalls: usize,
+}
+
+/// After an accepted move `from` (the rollout it started at and its controller) `to` (the kept
+/// reference and the controller after the exploration's reset): the next secant step on
+/// `source` corrected along the move, at the current bound `epsilon`, or `None` to end the
+/// secant steps. `prior`: the shortfalls in a row before the move when it was a secant step
+/// (`None` after a batch's line search). A secant step that shrinks the distance by less than
+/// [`SECANT_SHRINK`] falls short; after [`SECANT_SHORTFALLS`] in a row they end.
+pub(super) fn after_move(
+    config: &Config,
+    task: &TaskConfig,
+    source: &SecantModel,
+    prior: Option<usize>,
+    from: (&Reference, &LinearGaussian),
+    to: (&Reference, &LinearGaussian),
+    epsilon: f64,
+) -> Option<NextSecant> {
+    let (before, after) = (from.0.final_distance(task), to.0.final_distance(task));
+    let short = prior.is_some() && after > SECANT_SHRINK * before;
+    let shortfalls = if short { prior.unwrap_or(0) + 1 } else { 0 };
+    // Noisy measurements too: where the noise dominates, the steps fall short and end here
+    // (the regression's residual, mostly the arm's curvature at the batch's scale, is no floor
+    // for them).
+    if shortfalls > SECANT_SHORTFALLS {
+        return None;
+    }
+    source.corrected(config, task, from, to, Anchor::To).map(|model| NextSecant { model, epsilon, shortfalls })
+}
+
+/// After a rejected secant step `tried` (its rollout and controller) from `current` (where the
+/// arm still is): the model learns the move, stays where the arm is, and the step is retried
+/// once at [`SECANT_RETRY`] of the bound; not after another shortfall (`shortfalls > 0`: the
+/// model has then misled twice in a row), which ends the secant steps (`None`).
+pub(super) fn after_rejection(
+    config: &Config,
+    task: &TaskConfig,
+    source: &SecantModel,
+    shortfalls: usize,
+    current: (&Reference, &LinearGaussian),
+    tried: (&Reference, &LinearGaussian),
+    epsilon: f64,
+) -> Option<NextSecant> {
+    if shortfalls > 0 {
+        return None;
+    }
+    source.corrected(config, task, current, tried, Anchor::From).map(|model| NextSecant {
+        model,
+        epsilon: SECANT_RETRY * epsilon,
+        shortfalls: 1,
+    })
+}
+
 /// Which end of a move the corrected model is linearised at.
 #[derive(Clone, Copy)]
 pub(super) enum Anchor {
