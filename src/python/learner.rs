@@ -1,10 +1,10 @@
-//! `Learner` (the iteration state machine) and `Update` (the record of one iteration).
+//! `Learner`, the iteration state machine, as a Python class (its arguments' conversions in
+//! `learner_args`, its record of an iteration in `update`).
 //!
 //! The binding passes on what the user gave; the defaults are the core's ([`Config::new`]).
 
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
-use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::sync::MutexExt;
 use pyo3::types::{PyDict, PyTuple};
@@ -12,116 +12,19 @@ use pyo3::types::{PyDict, PyTuple};
 use super::controller::PyLinearGaussian;
 use super::convert::{
     as_array, bounds_arg, check_shape, count_arg, from_state, points_arg, py_json, seed_arg, shaped_array, vector_arg,
-    vector_array, OwnedBatch,
+    vector_array,
 };
 use super::envelope::PySafetyEnvelope;
 use super::errors::detach;
-use crate::learner::{random_seed, Config, HorizonCost, Learner, Score, StepRule, TaskConfig, Update};
+use super::learner_args::{
+    action_unit_arg, arg_alpha, arg_bound_margin, arg_cost_model, arg_cov_ini, arg_envelope, arg_epsilon,
+    arg_exploration_distance, arg_line_search_factors, arg_line_search_grow, arg_margin, arg_noisy_measurements,
+    arg_psd, arg_reuse, arg_reuse_width, arg_ridge, arg_score, arg_secant, arg_step_rule, arg_v, horizon_cost_arg,
+    rollouts_arg, task_points, PySafetyEnvelopeRef,
+};
+use super::update::PyUpdate;
+use crate::learner::{random_seed, Config, HorizonCost, Learner, Score, StepRule, TaskConfig};
 use crate::regression::CostModel;
-
-/// The record of one learning iteration.
-#[pyclass(name = "Update", module = "ilqg_rs._core", frozen)]
-pub struct PyUpdate {
-    inner: Update,
-}
-
-impl From<Update> for PyUpdate {
-    fn from(inner: Update) -> Self {
-        Self { inner }
-    }
-}
-
-#[pymethods]
-impl PyUpdate {
-    /// Iteration number (1 for the first update).
-    #[getter]
-    fn iteration(&self) -> usize {
-        self.inner.iteration
-    }
-    #[getter]
-    fn step_rule(&self) -> &'static str {
-        self.inner.step_rule.name()
-    }
-    /// True/False once decided; None while line search candidates await evaluate().
-    #[getter]
-    fn accepted(&self) -> Option<bool> {
-        self.inner.accepted
-    }
-    /// Epsilon of the step taken (or attempted).
-    #[getter]
-    fn epsilon(&self) -> f64 {
-        self.inner.epsilon
-    }
-    /// Epsilon for the next iteration.
-    #[getter]
-    fn next_epsilon(&self) -> f64 {
-        self.inner.next_epsilon
-    }
-    #[getter]
-    fn eta(&self) -> f64 {
-        self.inner.eta
-    }
-    #[getter]
-    fn kl(&self) -> f64 {
-        self.inner.kl
-    }
-    /// Mean over the batch of the summed cost sum_t c_t.
-    #[getter]
-    fn batch_cost(&self) -> f64 {
-        self.inner.batch_cost
-    }
-    /// Noise-free cost of the controller kept (line search), if measured.
-    #[getter]
-    fn noise_free_cost(&self) -> Option<f64> {
-        self.inner.noise_free_cost
-    }
-    /// Rollouts used by this iteration: batch plus noise-free evaluations.
-    #[getter]
-    fn rollouts(&self) -> usize {
-        self.inner.rollouts
-    }
-    #[getter]
-    fn candidate_epsilons(&self) -> Vec<f64> {
-        self.inner.candidate_epsilons.clone()
-    }
-    #[getter]
-    fn candidate_costs(&self) -> Vec<f64> {
-        self.inner.candidate_costs.clone()
-    }
-    /// Row of the costs passed to evaluate() whose controller is kept; None when the kept
-    /// controller was not evaluated in this iteration.
-    #[getter]
-    fn selected(&self) -> Option<usize> {
-        self.inner.selected
-    }
-    #[getter]
-    fn cost_r2(&self) -> Vec<f64> {
-        self.inner.cost_r2.clone()
-    }
-    #[getter]
-    fn message(&self) -> &str {
-        &self.inner.message
-    }
-    /// Why the step failed (a fit or the eta search; the iteration was rejected), or None.
-    #[getter]
-    fn failure(&self) -> Option<&str> {
-        self.inner.failure.as_deref()
-    }
-
-    /// The fields as a dict (for pandas).
-    fn to_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py_json(py, &serde_json::to_string(&self.inner).expect("an update is plain values"))
-    }
-
-    fn __repr__(&self) -> String {
-        let u = &self.inner;
-        let accepted = u.accepted.map_or("None", |a| if a { "True" } else { "False" });
-        format!(
-            "Update(iteration={}, accepted={accepted}, epsilon={:.3e}, eta={:.3e}, kl={:.3e}, batch_cost={:.6e}, rollouts={})",
-            u.iteration, u.epsilon, u.eta, u.kl, u.batch_cost, u.rollouts
-        )
-    }
-}
 
 /// Iteration state of the method: controller, epsilon, eta and the step rule's memory.
 ///
@@ -664,104 +567,4 @@ impl PyLearner {
     fn config<R>(&self, py: Python<'_>, read: impl FnOnce(&Config) -> R) -> R {
         read(self.lock(py).config())
     }
-}
-
-/// Number of tool points of the "task" model's targets (None for the other models).
-fn task_points(learner: &Learner) -> Option<usize> {
-    learner.config().task_model().map(|t| t.n_points())
-}
-
-/// Rollouts as `tell` and `observe` take them: the arrays in the learner's sizes, and the
-/// task model's tool points `(N, T+1, P, 3)` (None for the other models, which ignore them).
-/// A wrong type's `TypeError` for the constructor argument `name`, naming it (PyO3 adds the
-/// name only as a note); other errors as they are.
-fn named_type_error(name: &str, obj: &Bound<'_, PyAny>, error: PyErr) -> PyErr {
-    let py = obj.py();
-    if !error.is_instance_of::<PyTypeError>(py) {
-        return error;
-    }
-    let named = PyTypeError::new_err(format!("{name}: {}", error.value(py)));
-    named.set_cause(py, Some(error));
-    named
-}
-
-/// Extractors of the constructor's typed arguments whose errors name the argument.
-macro_rules! named_args {
-    ($($extractor:ident: $name:literal => $kind:ty),* $(,)?) => {$(
-        #[allow(clippy::needless_lifetimes)] // 'a is needed for the &str ones
-        fn $extractor<'a>(obj: &'a Bound<'_, PyAny>) -> PyResult<$kind> {
-            obj.extract::<$kind>().map_err(|error| named_type_error($name, obj, error.into()))
-        }
-    )*};
-}
-
-named_args! {
-    arg_cov_ini: "cov_ini" => f64,
-    arg_epsilon: "epsilon" => f64,
-    arg_step_rule: "step_rule" => &'a str,
-    arg_cost_model: "cost_model" => &'a str,
-    arg_ridge: "ridge" => f64,
-    arg_psd: "psd" => bool,
-    arg_margin: "margin" => f64,
-    arg_line_search_factors: "line_search_factors" => Option<Vec<f64>>,
-    arg_line_search_grow: "line_search_grow" => Option<f64>,
-    arg_score: "score" => Option<&'a str>,
-    arg_v: "v" => f64,
-    arg_alpha: "alpha" => f64,
-    arg_exploration_distance: "exploration_distance" => f64,
-    arg_bound_margin: "bound_margin" => f64,
-    arg_reuse: "reuse" => Option<f64>,
-    arg_reuse_width: "reuse_width" => Option<f64>,
-    arg_noisy_measurements: "noisy_measurements" => bool,
-    arg_secant: "secant" => Option<bool>,
-}
-
-type PySafetyEnvelopeRef<'py> = Bound<'py, PySafetyEnvelope>;
-
-fn arg_envelope<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Option<PySafetyEnvelopeRef<'py>>> {
-    if obj.is_none() {
-        return Ok(None);
-    }
-    match obj.cast::<PySafetyEnvelope>() {
-        Ok(envelope) => Ok(Some(envelope.clone())),
-        Err(error) => Err(named_type_error("envelope", obj, error.into())),
-    }
-}
-
-fn rollouts_arg(
-    learner: &Learner,
-    states: &Bound<'_, PyAny>,
-    actions: &Bound<'_, PyAny>,
-    costs: &Bound<'_, PyAny>,
-    tool_points: Option<&Bound<'_, PyAny>>,
-) -> PyResult<(OwnedBatch, Option<Vec<f64>>)> {
-    let dims = (learner.config().horizon, learner.state_dim(), learner.action_dim());
-    let batch = OwnedBatch::extract(states, actions, costs, Some(dims))?;
-    let points = match (tool_points, task_points(learner)) {
-        (Some(obj), Some(p)) => Some(points_arg(
-            "tool_points",
-            obj,
-            &["N", "T+1", "P", "3"],
-            &[Some(batch.sizes.0), Some(dims.0 + 1), Some(p), Some(3)],
-        )?),
-        _ => None,
-    };
-    Ok((batch, points))
-}
-
-/// ``"final"``, ``"sum"`` or a sequence of T+1 weights.
-fn horizon_cost_arg(obj: &Bound<'_, PyAny>) -> PyResult<HorizonCost> {
-    if let Ok(name) = obj.extract::<String>() {
-        return Ok(HorizonCost::parse(&name)?);
-    }
-    let weights = vector_arg("horizon_cost", obj, None)?;
-    Ok(HorizonCost::Weights(weights.as_slice().to_vec()))
-}
-
-/// One unit for every action (a number) or one each (m,).
-fn action_unit_arg(obj: &Bound<'_, PyAny>, m: usize) -> PyResult<Vec<f64>> {
-    if let Ok(unit) = obj.extract::<f64>() {
-        return Ok(vec![unit; m]);
-    }
-    Ok(vector_arg("action_unit", obj, Some(m))?.as_slice().to_vec())
 }

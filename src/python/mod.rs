@@ -2,8 +2,9 @@
 //!
 //! One file per topic: [`errors`] (the exception classes and the one conversion from
 //! `CoreError`), [`convert`] (arrays and states in and out, with their shape checks), one file
-//! per class ([`controller`], [`envelope`], [`model`], [`learner`]) and [`functions`]. Every
-//! entry point that computes releases the GIL ([`errors::detach`]).
+//! per class ([`controller`], [`envelope`], [`model`], [`learner`] with its arguments'
+//! conversions in [`learner_args`], [`update`]) and [`functions`]. Every entry point that
+//! computes releases the GIL ([`errors::detach`]).
 
 use pyo3::prelude::*;
 
@@ -13,7 +14,9 @@ mod envelope;
 mod errors;
 mod functions;
 mod learner;
+mod learner_args;
 mod model;
+mod update;
 
 use errors::{EnvelopeViolation, EtaSearchError, NotPositiveDefinite};
 
@@ -21,7 +24,7 @@ use errors::{EnvelopeViolation, EtaSearchError, NotPositiveDefinite};
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::PyLinearGaussian>()?;
     m.add_class::<model::PyLocalModel>()?;
-    m.add_class::<learner::PyUpdate>()?;
+    m.add_class::<update::PyUpdate>()?;
     m.add_class::<learner::PyLearner>()?;
     m.add_class::<envelope::PySafetyEnvelope>()?;
     m.add_function(wrap_pyfunction!(functions::fit, m)?)?;
