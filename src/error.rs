@@ -1,7 +1,7 @@
 //! The one error type of the numerical core.
 //!
 //! Every fallible function of the core returns `Result<_, CoreError>`; the binding layer maps
-//! each variant to one Python exception class in a single place (`python.rs`).
+//! each variant to one Python exception class in a single place (`python/errors.rs`).
 
 use std::fmt;
 

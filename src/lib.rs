@@ -6,7 +6,7 @@
 //! [`regression`] fits the local model, [`lqr`] is the backward pass, [`kl`] the trajectory KL,
 //! [`eta`] the search for the KL multiplier, [`learner`] the iteration state machine and
 //! [`envelope`] the safety envelope every command for an arm passes.
-//! `python.rs` (feature `python`) is the only module that knows about Python.
+//! `python/` (feature `python`) is the only module that knows about Python.
 
 pub mod batch;
 pub mod controller;

@@ -19,6 +19,9 @@
 //! the memory as they are evaluated ([`super::Learner::evaluate`]), as do rollouts a driver
 //! hands over itself ([`super::Learner::observe`]): the rollout of the current controller
 //! weighs a whole sample in the next fit, and one more sample fixes the affine model's offset.
+//!
+//! The learner's memory of them is here too: what it keeps (at most [`MEMORY`] batches' worth),
+//! their weights under the current controller, and the size of the next batch they leave.
 
 use serde::{Deserialize, Serialize};
 
@@ -218,6 +221,7 @@ impl Learner {
         MEMORY * self.config.n_samples
     }
 
+    /// Keeps `entry`, the oldest samples forgotten past the memory's capacity.
     pub(super) fn remember(&mut self, entry: PastBatch) {
         let capacity = self.memory_capacity();
         remember(&mut self.past, entry, capacity);

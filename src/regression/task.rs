@@ -31,10 +31,10 @@ impl TaskData<'_> {
     }
 }
 
-/// Fits dynamics as [`fit`] and the "task" cost model.
+/// Fits dynamics as [`fit`](super::fit) and the "task" cost model.
 ///
 /// # Errors
-/// As [`fit`]; `Shape` for tool points or references of the wrong size; `TooFewSamples` when
+/// As [`fit`](super::fit); `Shape` for tool points or references of the wrong size; `TooFewSamples` when
 /// `N < n + 1` (the position regression is not determined); `Invalid` for bad `v`/`alpha`.
 pub fn fit_task(batch: &Batch, task: &TaskData, ridge: f64) -> Result<Fit> {
     check_ridge_and_samples(batch, ridge)?;
