@@ -44,6 +44,7 @@ __all__ = [
     "EPSILON_MIN",
     "DEFAULT_ALPHA",
     "DEFAULT_V",
+    "LEARNER_DEFAULTS",
 ]
 
 _Array: TypeAlias = NDArray[np.float64]
@@ -66,6 +67,11 @@ DEFAULT_V: Final = 0.1
 """The paper's ``v`` of the distance cost ``l(d) = d^2 + v log(d^2 + alpha)``."""
 DEFAULT_ALPHA: Final = 1e-7
 """The paper's ``alpha`` of the distance cost."""
+LEARNER_DEFAULTS: Final[dict[str, float | int | bool | str]]
+"""The ``Learner`` constructor's fixed defaults, argument name -> value (the core's one table;
+a copy: changing it changes nothing). The defaults that follow the cost model and the problem
+(``horizon``, ``n_samples``, the line search, ``reuse``, ``secant``, ...) are ``None`` in the
+signature, decided by the core; ``reuse_width`` and ``min_samples`` too, whose values are here."""
 
 class NotPositiveDefinite(ValueError):
     """Q_uu of the backward pass is not positive definite for this eta.

@@ -1,6 +1,6 @@
 //! The fixed settings of a learner, their defaults and their checks.
 //!
-//! The defaults are decided here, for every caller (the Python binding only passes on what a
+//! The defaults are decided here (the fixed ones are the table of `defaults`), for every caller (the Python binding only passes on what a
 //! user gave): `u0 = x0` ("no move"), the horizon, the batch size and the line search of each
 //! cost model as measured on the iiwa, and the mean commands kept inside the envelope's limits
 //! when an envelope is given and no bounds are.
@@ -8,6 +8,7 @@
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
+use super::defaults;
 use crate::envelope::SafetyEnvelope;
 use crate::error::{invalid, Result};
 use crate::regression::CostModel;
@@ -33,7 +34,7 @@ impl StepRule {
             other => Err(invalid("step_rule", format!("expected 'paper', 'gps' or 'line_search', got '{other}'"))),
         }
     }
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             StepRule::Paper => "paper",
             StepRule::Gps => "gps",
@@ -163,7 +164,7 @@ pub struct TaskConfig {
 impl TaskConfig {
     /// The task of `targets` `(P, 3)` with the paper's distance cost and a reset at 100 mm.
     pub fn new(targets: Vec<f64>) -> Self {
-        Self { targets, v: crate::DEFAULT_V, alpha: crate::DEFAULT_ALPHA, exploration_distance: 100.0 }
+        Self { targets, v: defaults::V, alpha: defaults::ALPHA, exploration_distance: defaults::EXPLORATION_DISTANCE }
     }
 
     /// The number of target points `P`.
@@ -353,11 +354,7 @@ pub struct Config {
     pub secant: bool,
 }
 
-/// The default kernel width of sample reuse, in action units (degrees on the iiwa).
-pub const REUSE_WIDTH: f64 = 3.0;
-
-/// The default fewest new samples per batch with sample reuse.
-pub const MIN_SAMPLES: usize = 3;
+pub use super::defaults::{MIN_SAMPLES, REUSE_WIDTH};
 
 fn default_reuse_width() -> f64 {
     REUSE_WIDTH
@@ -381,13 +378,13 @@ impl Config {
             x0,
             horizon: defaults.horizon,
             n_samples: recommended_batch(cost_model, n, n, defaults.horizon, false),
-            cov_ini: 1.0,
-            epsilon_ini: 1e4,
-            step_rule: StepRule::LineSearch,
+            cov_ini: defaults::COV_INI,
+            epsilon_ini: defaults::EPSILON,
+            step_rule: defaults::STEP_RULE,
             cost_model,
-            ridge: 1e-6,
-            psd: true,
-            margin: 0.0,
+            ridge: defaults::RIDGE,
+            psd: defaults::PSD,
+            margin: defaults::MARGIN,
             search_factors: defaults.search_factors,
             search_grow: defaults.search_grow,
             score: Score::Final,
@@ -395,13 +392,13 @@ impl Config {
             action_unit: None,
             task: None,
             bounds: None,
-            bound_margin: 1.0,
+            bound_margin: defaults::BOUND_MARGIN,
             envelope: None,
             seed: 0,
             reuse: defaults.reuse,
-            reuse_width: REUSE_WIDTH,
-            min_samples: MIN_SAMPLES,
-            noisy_measurements: false,
+            reuse_width: defaults::REUSE_WIDTH,
+            min_samples: defaults::MIN_SAMPLES,
+            noisy_measurements: defaults::NOISY_MEASUREMENTS,
             n_samples_recommended: true,
             secant: defaults.secant,
         }

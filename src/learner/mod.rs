@@ -1,11 +1,11 @@
 //! The learning iteration as a state machine that sees only arrays, never an environment.
 //!
 //! Its rooms, one job each: [`config`] (the fixed settings, their defaults and checks),
-//! `fitting` (the batch's fits, with the
-//! reused samples, and the step on a fitted model), `bounded` (the KL-bounded step with the
-//! mean commands kept inside their box), `objective` (the costs of the horizon's steps weighed
-//! into one objective), `rules` (the step rules that step from every batch, `Paper` and `Gps`,
-//! and a failed step), `line_search` (the `LineSearch` rule's candidates and their
+//! [`defaults`] (the one table of the settings' fixed defaults), `fitting` (the batch's fits,
+//! with the reused samples, and the step on a fitted model), `bounded` (the KL-bounded step
+//! with the mean commands kept inside their box), `objective` (the costs of the horizon's steps
+//! weighed into one objective), `rules` (the step rules that step from every batch, `Paper` and
+//! `Gps`, and a failed step), `line_search` (the `LineSearch` rule's candidates and their
 //! evaluation), `secant` (the task model's steps between batches, and when to take them),
 //! `exploration` (the exploration's reset and floor after a step), [`reuse`] (past samples in
 //! the fits, and the learner's memory of them), `task` (the "task" cost model's reference
@@ -53,6 +53,7 @@ use crate::validate::{check_finite, check_magnitude, check_size};
 
 mod bounded;
 pub mod config;
+pub mod defaults;
 mod exploration;
 mod fitting;
 mod line_search;

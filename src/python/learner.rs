@@ -1,7 +1,8 @@
 //! `Learner`, the iteration state machine, as a Python class (its arguments' conversions in
 //! `learner_args`, its record of an iteration in `update`).
 //!
-//! The binding passes on what the user gave; the defaults are the core's ([`Config::new`]).
+//! The binding passes on what the user gave; the defaults are the core's (`learner::defaults`,
+//! [`Config::new`]).
 
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
@@ -23,8 +24,23 @@ use super::learner_args::{
     rollouts_arg, task_points, PySafetyEnvelopeRef,
 };
 use super::update::PyUpdate;
+use crate::learner::defaults::{self, Value, LEARNER_DEFAULTS};
 use crate::learner::{random_seed, Config, HorizonCost, Learner, Score, StepRule, TaskConfig};
 use crate::regression::CostModel;
+
+/// The learner's fixed defaults ([`LEARNER_DEFAULTS`]) as a dict, name -> value.
+pub fn learner_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let table = PyDict::new(py);
+    for &(name, value) in LEARNER_DEFAULTS {
+        match value {
+            Value::Float(x) => table.set_item(name, x)?,
+            Value::Count(n) => table.set_item(name, n)?,
+            Value::Flag(b) => table.set_item(name, b)?,
+            Value::Name(s) => table.set_item(name, s)?,
+        }
+    }
+    Ok(table)
+}
 
 /// Iteration state of the method: controller, epsilon, eta and the step rule's memory.
 ///
@@ -37,17 +53,24 @@ pub struct PyLearner {
 
 #[pymethods]
 impl PyLearner {
-    // v and alpha default to DEFAULT_V and DEFAULT_ALPHA, written out so that Python shows them;
-    // every other default is the core's (Config::new) or None ("the core decides").
+    // The fixed defaults are the core's table (learner::defaults), also ilqg_rs._core.LEARNER_DEFAULTS;
+    // every other default is None ("the core decides", Config::new). PyO3 shows a default that is
+    // not a literal as "...": the text signature writes the table out for Python (tests check it).
     #[new]
     #[pyo3(signature = (
-        x0, horizon = None, n_samples = None, cov_ini = 1.0, epsilon = 1e4, step_rule = "line_search",
-        cost_model = "state", seed = None, u0 = None, ridge = 1e-6, psd = true, margin = 0.0,
-        line_search_factors = None, line_search_grow = None, score = None, targets = None,
-        v = 0.1, alpha = 1e-7, exploration_distance = 100.0, bounds = None,
-        bound_margin = 1.0, envelope = None, reuse = None, reuse_width = None, min_samples = None,
-        noisy_measurements = false, secant = None, horizon_cost = None, action_unit = None
+        x0, horizon = None, n_samples = None, cov_ini = defaults::COV_INI, epsilon = defaults::EPSILON,
+        step_rule = defaults::STEP_RULE.name(), cost_model = defaults::COST_MODEL.name(), seed = None, u0 = None,
+        ridge = defaults::RIDGE, psd = defaults::PSD, margin = defaults::MARGIN, line_search_factors = None,
+        line_search_grow = None, score = None, targets = None, v = defaults::V, alpha = defaults::ALPHA,
+        exploration_distance = defaults::EXPLORATION_DISTANCE, bounds = None, bound_margin = defaults::BOUND_MARGIN,
+        envelope = None, reuse = None, reuse_width = None, min_samples = None,
+        noisy_measurements = defaults::NOISY_MEASUREMENTS, secant = None, horizon_cost = None, action_unit = None
     ))]
+    #[pyo3(text_signature = "(x0, horizon=None, n_samples=None, cov_ini=1.0, epsilon=10000.0, \
+        step_rule='line_search', cost_model='state', seed=None, u0=None, ridge=1e-06, psd=True, margin=0.0, \
+        line_search_factors=None, line_search_grow=None, score=None, targets=None, v=0.1, alpha=1e-07, \
+        exploration_distance=100.0, bounds=None, bound_margin=1.0, envelope=None, reuse=None, reuse_width=None, \
+        min_samples=None, noisy_measurements=False, secant=None, horizon_cost=None, action_unit=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new(
         x0: &Bound<'_, PyAny>,

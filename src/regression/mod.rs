@@ -71,7 +71,7 @@ impl CostModel {
             other => Err(invalid("cost_model", format!("expected 'state', 'state_action' or 'task', got '{other}'"))),
         }
     }
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             CostModel::State => "state",
             CostModel::StateAction => "state_action",
