@@ -1,47 +1,20 @@
 //! The fixed settings of a learner, their defaults and their checks.
 //!
-//! The defaults are decided here (the fixed ones are the table of `defaults`), for every caller (the Python binding only passes on what a
-//! user gave): `u0 = x0` ("no move"), the horizon, the batch size and the line search of each
-//! cost model as measured on the iiwa, and the mean commands kept inside the envelope's limits
-//! when an envelope is given and no bounds are.
+//! The defaults are decided here, for every caller (the Python binding only passes on what a
+//! user gave): the fixed ones from the table of `defaults`, `u0 = x0` ("no move"), the horizon,
+//! the batch size and the line search of each cost model as measured on the iiwa, and the mean
+//! commands kept inside the envelope's limits when an envelope is given and no bounds are.
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
 use super::defaults;
+pub use super::step_rule::StepRule;
 use crate::envelope::SafetyEnvelope;
 use crate::error::{invalid, Result};
 use crate::regression::CostModel;
 use crate::serialize;
 use crate::validate::{check_finite, check_non_negative, check_positive, check_size};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StepRule {
-    Paper,
-    Gps,
-    LineSearch,
-}
-
-impl StepRule {
-    /// # Errors
-    /// `Invalid` for an unknown name.
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "paper" => Ok(StepRule::Paper),
-            "gps" => Ok(StepRule::Gps),
-            "line_search" => Ok(StepRule::LineSearch),
-            other => Err(invalid("step_rule", format!("expected 'paper', 'gps' or 'line_search', got '{other}'"))),
-        }
-    }
-    pub const fn name(self) -> &'static str {
-        match self {
-            StepRule::Paper => "paper",
-            StepRule::Gps => "gps",
-            StepRule::LineSearch => "line_search",
-        }
-    }
-}
 
 /// How the line search scores a noise-free rollout's costs `(T+1,)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

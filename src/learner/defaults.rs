@@ -1,18 +1,15 @@
-//! The learner's defaults, in one table: [`Config::new`] and [`TaskConfig::new`] take them, the
-//! binding's constructor signature takes them, and Python reads them as
-//! `ilqg_rs._core.LEARNER_DEFAULTS` ([`LEARNER_DEFAULTS`]); the stub and the README state them,
-//! and a test checks that they agree.
+//! The learner's defaults, in one table: [`Config::new`](super::Config::new) and
+//! [`TaskConfig::new`](super::TaskConfig::new) take them, the binding's constructor signature
+//! takes them, and Python reads them as `ilqg_rs._core.LEARNER_DEFAULTS` ([`LEARNER_DEFAULTS`]);
+//! the stub and the README state them, and a test checks that they agree.
 //!
 //! The defaults that follow the cost model and the problem's sizes (the horizon, the batch
 //! size, the line search's candidates, sample reuse and secant steps) are
 //! [`recommended`](super::recommended)'s and [`recommended_batch`](super::recommended_batch)'s,
-//! not constants. The seed is not here either: Python draws one, [`Config::new`] takes 0.
+//! not constants. The seed is not here either: Python draws one, `Config::new` takes 0.
 
-use super::config::StepRule;
+use super::step_rule::StepRule;
 use crate::regression::CostModel;
-
-#[cfg(doc)]
-use super::config::{Config, TaskConfig};
 
 /// The initial exploration `cov_ini` (a variance in action units).
 pub const COV_INI: f64 = 1.0;
@@ -20,7 +17,7 @@ pub const COV_INI: f64 = 1.0;
 pub const EPSILON: f64 = 1e4;
 /// How epsilon adapts.
 pub const STEP_RULE: StepRule = StepRule::LineSearch;
-/// The cost model of the binding's constructor (a Rust caller names one for [`Config::new`]).
+/// The cost model of the binding's constructor (a Rust caller names one for `Config::new`).
 pub const COST_MODEL: CostModel = CostModel::State;
 /// The relative ridge of the regressions.
 pub const RIDGE: f64 = 1e-6;

@@ -9,8 +9,9 @@
 //! evaluation), `secant` (the task model's steps between batches, and when to take them),
 //! `exploration` (the exploration's reset and floor after a step), [`reuse`] (past samples in
 //! the fits, and the learner's memory of them), `task` (the "task" cost model's reference
-//! rollout), `state` (the saved state: JSON, versioned, checked when read back) and this file
-//! (the learner, its `tell`, and its accessors).
+//! rollout), `state` (the saved state: JSON, versioned, checked when read back), `step_rule`
+//! (the rules' names) and this file (the learner, its `tell` and `observe`, its accessors and
+//! the changes a driver makes between steps).
 //!
 //! A driver alternates:
 //! 1. sample a batch of `N` noisy rollouts of [`Learner::controller`] (noise from
@@ -62,6 +63,7 @@ pub mod reuse;
 mod rules;
 mod secant;
 mod state;
+mod step_rule;
 mod task;
 #[cfg(test)]
 mod tests;
