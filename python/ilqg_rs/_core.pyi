@@ -492,6 +492,13 @@ class Learner:
             degree for the iiwa); ``ilqg_rs.learn`` then takes the environment's
             (``ilqg_rs.environment.action_units``: declared, or 1/240 of each action's
             range).
+        feedback: whether the controllers keep the LQR's feedback gains (True) or only its
+            commands along the model's mean trajectory, as open-loop offsets (False). None:
+            not given, they keep them; ``ilqg_rs.learn`` then drops them for the line search
+            where the action is not the next state (``env.action_is_next_state`` false:
+            torques, velocities):
+            gains fitted from noise-free exploration are unconstrained where the batch did
+            not go, drive the actions to their limits and leave the linear model.
         min_samples: sample reuse: the fewest new samples per batch (>= 2; at most
             ``n_samples`` are asked for); None for 3.
         noisy_measurements: whether the costs and states told are noisy measurements
@@ -554,6 +561,7 @@ class Learner:
         secant: bool | None = None,
         horizon_cost: Literal["final", "sum"] | ArrayLike | None = None,
         action_unit: float | ArrayLike | None = None,
+        feedback: bool | None = None,
     ) -> Self: ...
     @property
     def horizon_cost(self) -> Literal["final", "sum"] | _Array:
@@ -572,6 +580,16 @@ class Learner:
     @property
     def action_unit_given(self) -> bool:
         """Whether the action units were given or set, rather than the default of 1 each."""
+    @property
+    def feedback(self) -> bool:
+        """Whether the controllers keep the LQR's feedback gains (else open-loop commands along
+        the model's mean trajectory); settable (None: not given, they do) before the first
+        ``tell``."""
+    @feedback.setter
+    def feedback(self, feedback: bool | None) -> None: ...
+    @property
+    def feedback_given(self) -> bool:
+        """Whether ``feedback`` was given or set, rather than left to its default."""
     @property
     def failed_steps(self) -> int:
         """Steps in a row that failed on their batch's numbers (0 after one that did not)."""

@@ -4,6 +4,9 @@
 //! `bounds`, intersected with the safety envelope's box at `x` (its `max_step` and
 //! `max_distance` too). A joint driven to its limit stops answering, and the regressions then
 //! see no effect of it: in physics mode 2 of 20 task-model runs used to stall at 184 mm.
+//!
+//! A learner without feedback (`Config::feedback`) then keeps the step's commands along the
+//! model's mean trajectory as open-loop offsets, and its KL is that of the open-loop controller.
 
 use nalgebra::DVector;
 
@@ -11,7 +14,7 @@ use super::config::Config;
 use crate::controller::LinearGaussian;
 use crate::error::Result;
 use crate::eta::{EtaSearch, Solution};
-use crate::kl::kl_divergence;
+use crate::kl::{kl_divergence, state_marginals};
 use crate::model::LocalModel;
 
 /// The eta searches of one step from one model and old controller: the free one, and one per
@@ -39,6 +42,33 @@ impl<'a> Searches<'a> {
 /// # Errors
 /// From the eta search.
 pub(super) fn solve_within_bounds(config: &Config, searches: &mut Searches, epsilon: f64) -> Result<Solution> {
+    let sol = solve_in_box(config, searches, epsilon)?;
+    if config.keeps_feedback() {
+        return Ok(sol);
+    }
+    let model = searches.free.model();
+    let controller = open_loop(model, sol.controller)?;
+    let kl = kl_divergence(&controller, searches.free.prev(), model)?;
+    Ok(Solution { controller, eta: sol.eta, kl })
+}
+
+/// The controller's commands along the model's mean trajectory as open-loop offsets: `k_t +
+/// K_t mu_t`, no gains. Under the model its mean trajectory is the same.
+///
+/// # Errors
+/// From the state marginals (a controller that does not match the model).
+pub(super) fn open_loop(model: &LocalModel, mut controller: LinearGaussian) -> Result<LinearGaussian> {
+    let marginals = state_marginals(model, &controller)?;
+    for (t, (mean, _)) in marginals.iter().take(controller.gains.len()).enumerate() {
+        let folded = &controller.gains[t] * mean;
+        controller.offsets[t] += folded;
+        controller.gains[t].fill(0.0);
+    }
+    Ok(controller)
+}
+
+/// [`solve_within_bounds`] before any open-loop projection.
+fn solve_in_box(config: &Config, searches: &mut Searches, epsilon: f64) -> Result<Solution> {
     let free = searches.free.solve(epsilon)?;
     let Searches { free: search, penalised: known } = searches;
     let (model, prev, kl_terms) = (search.model(), search.prev(), search.kl_terms());

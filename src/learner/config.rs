@@ -287,6 +287,13 @@ pub struct Config {
     /// `reuse_width` are given; `None`: 1 for every action (a degree for the iiwa's joints).
     #[serde(default)]
     pub action_unit: Option<Vec<f64>>,
+    /// Whether the controllers keep the LQR's feedback gains (`Some(true)`, and `None`: not
+    /// given) or only its commands along the model's mean trajectory, as open-loop offsets
+    /// (`Some(false)`): where the action is not the next state (torques), gains fitted from
+    /// noise-free exploration are unconstrained where the batch did not go, drive the actions
+    /// to their limits and leave the linear model.
+    #[serde(default)]
+    pub feedback: Option<bool>,
     /// The task of the "task" cost model (required for it, ignored otherwise).
     pub task: Option<TaskConfig>,
     /// Action bounds `(low, high)`, each `(m,)`: every new controller's mean actions along the
@@ -363,6 +370,7 @@ impl Config {
             score: Score::Final,
             horizon_cost: HorizonCost::Final,
             action_unit: None,
+            feedback: None,
             task: None,
             bounds: None,
             bound_margin: defaults::BOUND_MARGIN,
@@ -397,6 +405,11 @@ impl Config {
             let (n, m) = (self.x0.len(), self.u0.len());
             self.n_samples = recommended_batch(self.cost_model, n, m, self.horizon, self.noisy_measurements);
         }
+    }
+
+    /// Whether the controllers keep their feedback gains (see `feedback`; true unless told not).
+    pub fn keeps_feedback(&self) -> bool {
+        self.feedback.unwrap_or(true)
     }
 
     /// The unit of each action `(m,)` (see `action_unit`).

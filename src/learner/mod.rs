@@ -443,6 +443,17 @@ impl Learner {
         Ok(())
     }
 
+    /// Sets whether the controllers of a learner that has taken no step yet keep their feedback
+    /// gains (`None`: not given, they do).
+    ///
+    /// # Errors
+    /// `Protocol` after the first `tell`.
+    pub fn set_feedback(&mut self, feedback: Option<bool>) -> Result<()> {
+        self.before_first_step("feedback")?;
+        self.config.feedback = feedback;
+        Ok(())
+    }
+
     /// Sets the objective over the horizon of a learner that has taken no step yet; the line
     /// search's score follows it (the final cost for [`HorizonCost::Final`], else the weighted
     /// total).

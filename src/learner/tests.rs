@@ -53,6 +53,7 @@ fn config(step_rule: StepRule) -> Config {
         score: Score::Final,
         horizon_cost: HorizonCost::Final,
         action_unit: None,
+        feedback: None,
         task: None,
         bounds: None,
         bound_margin: 1.0,
@@ -471,4 +472,63 @@ fn handed_out_controllers_carry_the_envelope() {
     let mut wrong = config(StepRule::LineSearch);
     wrong.envelope = Some(SafetyEnvelope::new(vec![-1.0], vec![1.0], None, None, None, EnvelopeMode::Clip).unwrap());
     assert!(matches!(Learner::new(wrong), Err(CoreError::Invalid { .. })));
+}
+
+/// Noise-free rollouts of a linear system `x' = A x + B u` (n = 2, m = 1) under `controller`
+/// with standard-normal `noise`: states `(N, T+1, 2)`, actions `(N, T, 1)`, costs `(N, T+1)`.
+fn rollout_linear(controller: &LinearGaussian, noise: &[f64], count: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let horizon = controller.gains.len();
+    let (mut states, mut actions, mut costs) = (Vec::new(), Vec::new(), Vec::new());
+    for s in 0..count {
+        let mut x: [f64; 2] = [0.0, 0.0];
+        states.extend(x);
+        costs.push((x[0] - 1.0).powi(2) + x[1].powi(2));
+        for t in 0..horizon {
+            let mut u = [0.0];
+            controller.act_into(t, &x, Some(&noise[s * horizon + t..s * horizon + t + 1]), &mut u);
+            x = [x[0] + 0.5 * x[1] + 0.1 * u[0], 0.9 * x[1] + 0.5 * u[0]];
+            actions.push(u[0]);
+            states.extend(x);
+            costs.push((x[0] - 1.0).powi(2) + x[1].powi(2));
+        }
+    }
+    (states, actions, costs)
+}
+
+#[test]
+fn without_feedback_the_candidates_are_open_loop_with_the_same_mean_path() {
+    // A linear system and a quadratic cost: the fits are exact, so the model's mean path of a
+    // candidate is its true noise-free path, and the open-loop candidate must follow it too.
+    let make = |feedback| {
+        let mut config = config(StepRule::LineSearch);
+        config.u0 = DVector::zeros(1);
+        config.horizon = 3;
+        config.n_samples = 30;
+        config.epsilon_ini = 1e4;
+        config.ridge = 0.0; // exact fits
+        config.feedback = feedback;
+        Learner::new(config).unwrap()
+    };
+    let (mut closed, mut open) = (make(None), make(Some(false)));
+    let noise = closed.sample_noise(30).unwrap();
+    for learner in [&mut closed, &mut open] {
+        let (s, a, c) = rollout_linear(&learner.controller.clone(), &noise, 30);
+        learner.tell(&Batch::new(30, 3, 2, 1, &s, &a, &c).unwrap(), None).unwrap();
+    }
+    assert!(closed.config.keeps_feedback() && !open.config.keeps_feedback());
+    let (closed_candidates, open_candidates) = (closed.candidates(), open.candidates());
+    assert_eq!(closed_candidates.len(), open_candidates.len());
+    let zero = vec![0.0; 3];
+    // The first candidate is the current controller, measured afresh (no baseline yet).
+    assert_eq!(closed_candidates[0].gains, open_candidates[0].gains);
+    for (c, o) in closed_candidates.iter().zip(&open_candidates).skip(1) {
+        let gain = c.gains.iter().map(|k| k.amax()).fold(0.0, f64::max);
+        assert!(gain > 1e-2, "the closed-loop step has feedback (largest gain {gain})");
+        assert!(o.gains.iter().all(|k| k.amax() == 0.0));
+        let (path_closed, ..) = rollout_linear(c, &zero, 1);
+        let (path_open, ..) = rollout_linear(o, &zero, 1);
+        for (a, b) in path_closed.iter().zip(&path_open) {
+            assert!((a - b).abs() < 1e-9 * (1.0 + a.abs()), "{path_closed:?} != {path_open:?}");
+        }
+    }
 }

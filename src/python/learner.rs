@@ -19,28 +19,14 @@ use super::envelope::PySafetyEnvelope;
 use super::errors::detach;
 use super::learner_args::{
     action_unit_arg, arg_alpha, arg_bound_margin, arg_cost_model, arg_cov_ini, arg_envelope, arg_epsilon,
-    arg_exploration_distance, arg_line_search_factors, arg_line_search_grow, arg_margin, arg_noisy_measurements,
-    arg_psd, arg_reuse, arg_reuse_width, arg_ridge, arg_score, arg_secant, arg_step_rule, arg_v, horizon_cost_arg,
-    rollouts_arg, task_points, PySafetyEnvelopeRef,
+    arg_exploration_distance, arg_feedback, arg_line_search_factors, arg_line_search_grow, arg_margin,
+    arg_noisy_measurements, arg_psd, arg_reuse, arg_reuse_width, arg_ridge, arg_score, arg_secant, arg_step_rule,
+    arg_v, horizon_cost_arg, rollouts_arg, task_points, PySafetyEnvelopeRef,
 };
 use super::update::PyUpdate;
-use crate::learner::defaults::{self, Value, LEARNER_DEFAULTS};
+use crate::learner::defaults;
 use crate::learner::{random_seed, Config, HorizonCost, Learner, Score, StepRule, TaskConfig};
 use crate::regression::CostModel;
-
-/// The learner's fixed defaults ([`LEARNER_DEFAULTS`]) as a dict, name -> value.
-pub fn learner_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
-    let table = PyDict::new(py);
-    for &(name, value) in LEARNER_DEFAULTS {
-        match value {
-            Value::Float(x) => table.set_item(name, x)?,
-            Value::Count(n) => table.set_item(name, n)?,
-            Value::Flag(b) => table.set_item(name, b)?,
-            Value::Name(s) => table.set_item(name, s)?,
-        }
-    }
-    Ok(table)
-}
 
 /// Iteration state of the method: controller, epsilon, eta and the step rule's memory.
 ///
@@ -64,13 +50,15 @@ impl PyLearner {
         line_search_grow = None, score = None, targets = None, v = defaults::V, alpha = defaults::ALPHA,
         exploration_distance = defaults::EXPLORATION_DISTANCE, bounds = None, bound_margin = defaults::BOUND_MARGIN,
         envelope = None, reuse = None, reuse_width = None, min_samples = None,
-        noisy_measurements = defaults::NOISY_MEASUREMENTS, secant = None, horizon_cost = None, action_unit = None
+        noisy_measurements = defaults::NOISY_MEASUREMENTS, secant = None, horizon_cost = None, action_unit = None,
+        feedback = None
     ))]
     #[pyo3(text_signature = "(x0, horizon=None, n_samples=None, cov_ini=1.0, epsilon=10000.0, \
         step_rule='line_search', cost_model='state', seed=None, u0=None, ridge=1e-06, psd=True, margin=0.0, \
         line_search_factors=None, line_search_grow=None, score=None, targets=None, v=0.1, alpha=1e-07, \
         exploration_distance=100.0, bounds=None, bound_margin=1.0, envelope=None, reuse=None, reuse_width=None, \
-        min_samples=None, noisy_measurements=False, secant=None, horizon_cost=None, action_unit=None)")]
+        min_samples=None, noisy_measurements=False, secant=None, horizon_cost=None, action_unit=None, \
+        feedback=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new(
         x0: &Bound<'_, PyAny>,
@@ -102,6 +90,7 @@ impl PyLearner {
         #[pyo3(from_py_with = arg_secant)] secant: Option<bool>,
         horizon_cost: Option<&Bound<'_, PyAny>>,
         action_unit: Option<&Bound<'_, PyAny>>,
+        #[pyo3(from_py_with = arg_feedback)] feedback: Option<bool>,
     ) -> PyResult<Self> {
         let mut config = Config::new(vector_arg("x0", x0, None)?, CostModel::parse(cost_model)?);
         if let Some(u) = u0 {
@@ -140,6 +129,7 @@ impl PyLearner {
         if let Some(unit) = action_unit {
             config.action_unit = Some(action_unit_arg(unit, config.u0.len())?);
         }
+        config.feedback = feedback;
         if let Some(t) = targets {
             let targets = points_arg("targets", t, &["P", "3"], &[None, Some(3)])?;
             config.task = Some(TaskConfig { v, alpha, exploration_distance, ..TaskConfig::new(targets) });
@@ -322,6 +312,23 @@ impl PyLearner {
     #[getter]
     fn action_unit_given(&self, py: Python<'_>) -> bool {
         self.config(py, |c| c.action_unit.is_some())
+    }
+    /// Whether the controllers keep the LQR's feedback gains (else their commands along the
+    /// model's mean trajectory, open loop); settable (None: not given, they do) before the
+    /// first ``tell``.
+    #[getter]
+    fn feedback(&self, py: Python<'_>) -> bool {
+        self.config(py, Config::keeps_feedback)
+    }
+    #[setter]
+    fn set_feedback(&self, py: Python<'_>, feedback: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        let feedback = feedback.map(arg_feedback).transpose()?.flatten();
+        Ok(self.lock(py).set_feedback(feedback)?)
+    }
+    /// Whether ``feedback`` was given (or set), rather than left to its default.
+    #[getter]
+    fn feedback_given(&self, py: Python<'_>) -> bool {
+        self.config(py, |c| c.feedback.is_some())
     }
     /// Steps in a row that failed on their batch's numbers (a fit or the eta search).
     #[getter]

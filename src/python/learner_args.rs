@@ -3,9 +3,11 @@
 
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use super::convert::{points_arg, vector_arg, OwnedBatch};
 use super::envelope::PySafetyEnvelope;
+use crate::learner::defaults::{Value, LEARNER_DEFAULTS};
 use crate::learner::{HorizonCost, Learner};
 
 /// Number of tool points of the "task" model's targets (None for the other models).
@@ -54,6 +56,7 @@ named_args! {
     arg_reuse_width: "reuse_width" => Option<f64>,
     arg_noisy_measurements: "noisy_measurements" => bool,
     arg_secant: "secant" => Option<bool>,
+    arg_feedback: "feedback" => Option<bool>,
 }
 
 pub(super) type PySafetyEnvelopeRef<'py> = Bound<'py, PySafetyEnvelope>;
@@ -106,4 +109,18 @@ pub(super) fn action_unit_arg(obj: &Bound<'_, PyAny>, m: usize) -> PyResult<Vec<
         return Ok(vec![unit; m]);
     }
     Ok(vector_arg("action_unit", obj, Some(m))?.as_slice().to_vec())
+}
+
+/// The learner's fixed defaults ([`LEARNER_DEFAULTS`]) as a dict, name -> value.
+pub fn learner_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let table = PyDict::new(py);
+    for &(name, value) in LEARNER_DEFAULTS {
+        match value {
+            Value::Float(x) => table.set_item(name, x)?,
+            Value::Count(n) => table.set_item(name, n)?,
+            Value::Flag(b) => table.set_item(name, b)?,
+            Value::Name(s) => table.set_item(name, s)?,
+        }
+    }
+    Ok(table)
 }

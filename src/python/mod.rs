@@ -45,6 +45,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("EPSILON_MIN", crate::eta::KL_NOISE)?;
     m.add("DEFAULT_V", crate::DEFAULT_V)?;
     m.add("DEFAULT_ALPHA", crate::DEFAULT_ALPHA)?;
-    m.add("LEARNER_DEFAULTS", learner::learner_defaults(m.py())?)?;
+    m.add("LEARNER_DEFAULTS", learner_args::learner_defaults(m.py())?)?;
     Ok(())
 }
