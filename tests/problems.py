@@ -117,3 +117,46 @@ def kinematic_problem(T: int, seed: int, N: int = 40, n: int = 7) -> tuple[np.nd
     d = (X - target) @ J.T
     costs = np.sum(d * d, axis=2) + 1e-3 * rng.standard_normal((N, T + 1))
     return X, U, costs, x0
+
+
+class PointMass:
+    """A point mass in a plane commanded by accelerations: the state is its position (mm) and
+    velocity (mm per step), n = 4; the action its two accelerations, m = 2. The goal is
+    exactly reachable in 2 steps and more; the tool point is the position."""
+
+    state_dim, action_dim = 4, 2
+    exact_measurements = True
+
+    def __init__(self, goal=(60.0, -30.0), limits=None):
+        self.A = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
+        self.B = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]])
+        self.goal = np.array(goal, dtype=float)
+        self.x = np.zeros(4)
+        if limits is not None:
+            self.joint_limits = np.array(limits, dtype=float)
+
+    def reset(self):
+        self.x = np.zeros(4)
+        return self.x.copy()
+
+    def step(self, u):
+        self.x = self.A @ self.x + self.B @ np.asarray(u, dtype=float)
+        return self.x.copy()
+
+    def distance(self, x):
+        return float(np.linalg.norm(x[:2] - self.goal))
+
+    def tool_points(self, x):
+        return np.array([[x[0], x[1], 0.0]])
+
+    @property
+    def target_points(self):
+        return np.array([[*self.goal, 0.0]])
+
+    def final_distance(self, learner):
+        """The true distance at the end of the horizon of the learner's controller, rolled out
+        afresh without noise."""
+        x = self.reset()
+        for t in range(learner.horizon):
+            x = self.step(learner.controller.act(t, x))
+        return self.distance(x)

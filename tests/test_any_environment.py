@@ -13,49 +13,7 @@ import pytest
 
 import ilqg_rs
 from ilqg_rs.environment import ACTION_RANGE_UNITS, action_units
-
-
-class PointMass:
-    """A point mass in a plane commanded by accelerations: the state is its position (mm) and
-    velocity (mm per step), n = 4; the action its two accelerations, m = 2. The goal is
-    exactly reachable in 2 steps and more; the tool point is the position."""
-
-    state_dim, action_dim = 4, 2
-    exact_measurements = True
-
-    def __init__(self, goal=(60.0, -30.0), limits=None):
-        self.A = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
-        self.B = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]])
-        self.goal = np.array(goal, dtype=float)
-        self.x = np.zeros(4)
-        if limits is not None:
-            self.joint_limits = np.array(limits, dtype=float)
-
-    def reset(self):
-        self.x = np.zeros(4)
-        return self.x.copy()
-
-    def step(self, u):
-        self.x = self.A @ self.x + self.B @ np.asarray(u, dtype=float)
-        return self.x.copy()
-
-    def distance(self, x):
-        return float(np.linalg.norm(x[:2] - self.goal))
-
-    def tool_points(self, x):
-        return np.array([[x[0], x[1], 0.0]])
-
-    @property
-    def target_points(self):
-        return np.array([[*self.goal, 0.0]])
-
-    def final_distance(self, learner):
-        """The true distance at the end of the horizon of the learner's controller, rolled out
-        afresh without noise."""
-        x = self.reset()
-        for t in range(learner.horizon):
-            x = self.step(learner.controller.act(t, x))
-        return self.distance(x)
+from problems import PointMass
 
 
 class Redundant:
@@ -327,8 +285,8 @@ def test_a_failed_tell_keeps_the_controller_and_counts_the_batch():
 class Breaks(PointMass):
     """The link drops after ``steps`` steps."""
 
-    def __init__(self, steps):
-        super().__init__()
+    def __init__(self, steps, limits=None):
+        super().__init__(limits=limits)
         self.left = steps
 
     def step(self, u):
@@ -339,11 +297,14 @@ class Breaks(PointMass):
 
 
 def test_an_exception_from_the_environment_carries_the_history_so_far():
-    # An unreachable tolerance: the run goes on; the link drops in its second iteration.
-    run = {"tolerance": 1e-12, "progress": False}
-    first = ilqg_rs.learn(PointMass(), _learner(PointMass(), "task", horizon=3, seed=0), max_iterations=1, **run)
+    # A goal out of reach of the bounded accelerations: the run goes on; the link drops in its
+    # second iteration.
+    limits = [[-1.0, 1.0], [-1.0, 1.0]]
+    run = {"tolerance": 0.1, "progress": False}
+    reference = PointMass(limits=limits)
+    first = ilqg_rs.learn(reference, _learner(reference, "task", horizon=3, seed=0), max_iterations=1, **run)
     steps = first.rows[0]["rollouts"] * 3
-    env = Breaks(steps + 4)
+    env = Breaks(steps + 4, limits)
     learner = _learner(env, "task", horizon=3, seed=0)
     with pytest.raises(ConnectionError) as caught:
         ilqg_rs.learn(env, learner, **run)

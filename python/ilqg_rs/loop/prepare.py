@@ -19,6 +19,7 @@ import numpy as np
 from ilqg_rs import _core
 from ilqg_rs.environment import (
     Environment,
+    action_is_next_state,
     action_units,
     check_environment,
     declares_exact_measurements,
@@ -203,15 +204,24 @@ def defaults_from_environment(learner: _core.Learner, env: object, *, bounds: bo
     ``joint_limits`` as ``bounds`` (:func:`bounds_from_environment`, unless ``bounds=False``)
     and, when its ``action_unit`` was not given, the environment's action units
     (:func:`ilqg_rs.environment.action_units`: declared, or from the actions' range), in which
-    its exploration ``cov_ini``, ``bound_margin`` and ``reuse_width`` are measured.
+    its exploration ``cov_ini``, ``bound_margin`` and ``reuse_width`` are measured; and, when
+    its ``feedback`` was not given, the step rule is the line search and the action is not the
+    next state (:func:`ilqg_rs.environment.action_is_next_state`: torques, velocities),
+    open-loop steps (``feedback = False``).
 
     Raises:
         ValueError: the environment declares an ``action_unit`` that is not positive.
     """
-    if not learner.action_unit_given and learner.iteration == 0 and not learner.awaits_evaluation:
+    fresh = learner.iteration == 0 and not learner.awaits_evaluation
+    if not learner.action_unit_given and fresh:
         units = action_units(env, learner.action_dim)
         if units is not None:
             learner.action_unit = units
+    # Judged by noise-free rollouts, the line search needs no feedback against its own
+    # exploration; the other rules judge the batch, whose spread feedback keeps small.
+    line_search = learner.step_rule == "line_search"
+    if not learner.feedback_given and fresh and line_search and not action_is_next_state(env):
+        learner.feedback = False
     if bounds:
         bounds_from_environment(learner, env)
 
