@@ -14,6 +14,40 @@ from mujoco import rollout as mj_rollout
 _VALUES_PER_CALL = 2**21
 
 
+def joint_actuators(model: mujoco.MjModel, joint_ids: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
+    """The actuator of each joint (ids in ``model``): exactly one, a position servo (ctrl =
+    joint angle, gear 1).
+
+    Raises:
+        ValueError: a joint has not exactly one actuator, or it is not a position servo
+            (naming ``model_path`` and the joint).
+    """
+    actuators = []
+    for j, name in zip(joint_ids, joint_names, strict=True):
+        found = [
+            a
+            for a in range(model.nu)
+            if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == j
+        ]
+        if len(found) != 1:
+            found_count = len(found)
+            raise ValueError(
+                f"model_path: joint {name!r} needs exactly one actuator for physics mode, found {found_count}"
+            )
+        a = found[0]
+        kp = model.actuator_gainprm[a, 0]
+        servo = (
+            model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
+            and kp > 0
+            and np.isclose(model.actuator_biasprm[a, 1], -kp)
+            and model.actuator_gear[a, 0] == 1.0
+        )
+        if not servo:
+            raise ValueError(f"model_path: the actuator of joint {name!r} is not a position servo (ctrl = joint angle)")
+        actuators.append(a)
+    return np.array(actuators)
+
+
 class ServoPhysics:
     """The joints of ``model`` driven by their position servos (one per joint, ctrl = joint
     angle): the full physics state of an arm at rest and a batch of simulated moves.
@@ -38,31 +72,7 @@ class ServoPhysics:
         n_threads: int,
     ):
         self.model = model
-        actuators = []
-        for j, name in zip(joint_ids, joint_names, strict=True):
-            found = [
-                a
-                for a in range(model.nu)
-                if model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and model.actuator_trnid[a, 0] == j
-            ]
-            if len(found) != 1:
-                raise ValueError(
-                    f"model_path: joint {name!r} needs exactly one actuator for physics mode, found {len(found)}"
-                )
-            a = found[0]
-            kp = model.actuator_gainprm[a, 0]
-            servo = (
-                model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE
-                and kp > 0
-                and np.isclose(model.actuator_biasprm[a, 1], -kp)
-                and model.actuator_gear[a, 0] == 1.0
-            )
-            if not servo:
-                raise ValueError(
-                    f"model_path: the actuator of joint {name!r} is not a position servo (ctrl = joint angle)"
-                )
-            actuators.append(a)
-        self._actuator_ids = np.array(actuators)
+        self._actuator_ids = joint_actuators(model, joint_ids, joint_names)
         self._qpos_adr = model.jnt_qposadr[joint_ids]
         self._state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         # mj_getState lays the state out in the order of the mjtState bits: time, qpos, ...

@@ -67,7 +67,7 @@ _SITUATIONS = {
     ),
 }
 
-_MODES = ("kinematic", "physics")
+_MODES = ("kinematic", "physics")  # and "torque": IiwaTorque
 
 
 class IiwaPositioning:
@@ -82,7 +82,9 @@ class IiwaPositioning:
         target: (3,) mm, the target of the TCP.
         x0: (7,) degrees, the start pose (default all zeros, the straight arm); it must lie
             inside the model's joint limits.
-        mode: ``"kinematic"`` (``x_{t+1} = u_t`` exactly, commands are not limited) or
+        mode: ``"torque"`` gives the torque-driven task instead (:class:`ilqg_rs.envs.IiwaTorque`:
+            the state holds the joints' velocities, the action is the joint torques; its own
+            options). ``"kinematic"`` (``x_{t+1} = u_t`` exactly, commands are not limited) or
             ``"physics"`` (simulated servos; a command beyond a joint limit ends at the limit,
             as set by the model's joint and control ranges, and the measured state shows it).
         tcp_offset: the TCP in the flange frame, mm: a float (distance along the flange z
@@ -117,6 +119,14 @@ class IiwaPositioning:
             (no move back: much less motion, but starts far from ``x0``: ``learn`` then needs a
             ``start_tolerance`` that admits them, e.g. ``math.inf``).
     """
+
+    def __new__(cls, *args: Any, mode: str = "kinematic", **options: Any) -> Any:
+        # The torque mode is an environment of its own (the state holds the velocities).
+        if mode == "torque":
+            from ilqg_rs.envs.torque import IiwaTorque
+
+            return IiwaTorque(*args, **options)
+        return super().__new__(cls)
 
     def __init__(
         self,

@@ -42,7 +42,8 @@ def env_parameters() -> tuple[str, ...]:
     """The options of the bundled iiwa's environment."""
     from ilqg_rs.envs import IiwaPositioning
 
-    return tuple(inspect.signature(IiwaPositioning).parameters)
+    # Its __init__'s: the class's own signature is that of the __new__ that picks the torque mode.
+    return tuple(name for name in inspect.signature(IiwaPositioning.__init__).parameters if name != "self")
 
 
 def _factory_parameters(factory: Any) -> tuple[str, ...] | None:
