@@ -13,7 +13,7 @@ others stopped, and whether any run raised. Cases:
 * a point mass commanded by accelerations (n = 4, m = 2, limits ±1), the task model over
   T = 3: an action that is not the next state;
 * Gymnasium's MuJoCo ``Reacher-v5`` (torques, observation with velocities; needs
-  ``gymnasium[mujoco]``), the task model over T = 5, the fingertip-to-target vector as the
+  ``gymnasium[mujoco]``), the task model over T = 20 (0.4 s), the fingertip-to-target vector as the
   tool point.
 
 Run ``python benchmarks/generality.py`` (``--seeds``, ``--cases``); it prints a Markdown table.
@@ -156,7 +156,7 @@ def reacher_case(seeds: int):
             exact_measurements=True,
         )
         learner = ilqg_rs.Learner(
-            env.x0, u0=np.zeros(env.action_dim), horizon=5, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=seed
+            env.x0, u0=np.zeros(env.action_dim), horizon=20, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=seed
         )
         yield env, learner, lambda env=env, learner=learner: env.distance(_final_state(env, learner))
 
@@ -168,7 +168,7 @@ CASES = {
     "arm7 physics": ("7-joint arm (offset elbow), joint targets, physics", arm_case("arm7_offset", "physics")),
     "planar radians": ("planar reacher, joint targets in radians (Gymnasium)", planar_case),
     "point mass": ("point mass, accelerations (n = 4, m = 2), T = 3", point_mass_case),
-    "Reacher-v5": ("Gymnasium Reacher-v5, torques, T = 5", reacher_case),
+    "Reacher-v5": ("Gymnasium Reacher-v5, torques, T = 20", reacher_case),
 }
 
 
