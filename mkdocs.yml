@@ -1,6 +1,7 @@
 # The documentation site: `pip install ".[docs]" && mkdocs build --strict` (CI builds it);
-# `mkdocs serve` to read it locally. The pages are the README's sections, the API reference
-# from the docstrings (and the binding's _core.pyi), the notebooks and the changelog.
+# `mkdocs serve` to read it locally. The pages are in docs/ (guides by task, results, the
+# method, reliability, performance, development), the API reference from the docstrings (and
+# the binding's _core.pyi), the notebooks and the changelog.
 site_name: ilqg_rs
 site_description: Learn high-precision robot positioning without a geometric model
 docs_dir: docs
@@ -39,6 +40,20 @@ plugins:
       include: ["notebooks/*.ipynb"]
 nav:
   - Home: index.md
+  - Getting started: getting-started.md
+  - Guides:
+      - Your own environment: guides/environments.md
+      - Gymnasium: guides/gymnasium.md
+      - Learning through torques: guides/torques.md
+      - Parameter studies: guides/studies.md
+      - Real-world conditions: guides/real-world.md
+      - The real arm: guides/real-arm.md
+      - Testing with pytest: guides/pytest.md
+  - Results: results.md
+  - The method as built: method.md
+  - Reliability: reliability.md
+  - Performance: performance.md
+  - Development: development.md
   - API reference:
       - ilqg_rs: api/ilqg_rs.md
       - Environments: api/envs.md

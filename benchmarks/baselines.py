@@ -7,7 +7,7 @@ What is measured, on the bundled kinematic iiwa, situations S and R (``ilqg_rs.b
 * finite-difference Gauss-Newton on the measured tool position (8 rollouts per iteration) and
   Broyden Gauss-Newton (one rollout per iteration after a first finite-difference Jacobian),
   both capped at ``--max-step`` degrees per joint; deterministic, one run each;
-* CMA-ES (the ``cma`` package, ``pip install "ilqg_rs[cma]"``) on the measured distance as a
+* CMA-ES (the ``cma`` package, ``pip install cma``) on the measured distance as a
   function of the joints, from the start pose with ``--sigma0`` degrees, one run per seed, at
   its default population and at population 40.
 

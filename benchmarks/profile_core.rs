@@ -1,4 +1,4 @@
-//! The core's phases timed one by one, without Python: the profile behind the README's
+//! The core's phases timed one by one, without Python: the profile behind the docs'
 //! Performance section, and a repeatable workload for instruction counts.
 //!
 //! ```text

@@ -3,7 +3,7 @@ environment beside ``ilqg_rs.learn``, on the same situation. Not part of the tes
 
 What is measured, on the bundled iiwa (``--situation``, ``--mode``; no measurement noise):
 
-* SAC (``pip install "ilqg_rs[rl]"``, stable-baselines3's defaults) on
+* SAC (``pip install stable-baselines3``, stable-baselines3's defaults) on
   ``gymnasium.make("ilqg_rs/IiwaPositioning-v0", ...)``: one-step episodes (one move from the
   start pose, the action the 7 joint angles normalised to the joint limits), the reward the
   environment's minus the distance in mm times ``--reward-scale`` (SAC's defaults suit rewards

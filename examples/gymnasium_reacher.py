@@ -8,7 +8,7 @@ minus the fingertip's distance to the target in **metres**. ``reset`` reports th
 
 ``ilqg_rs.envs.from_gymnasium`` turns it into an environment for ``ilqg_rs.learn``, converting
 radians to degrees (the scale the learner's default exploration is made for) and metres to
-millimetres. Run ``python examples/gymnasium_reacher.py`` (needs ``pip install "ilqg_rs[gym]"``).
+millimetres. Run ``python examples/gymnasium_reacher.py`` (needs ``pip install "gymnasium[mujoco]"``).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ target. ``learn`` sees that the action is not the next state and steps open loop
 commands along the model's mean path, ``Learner.feedback`` False).
 
 Run ``python examples/reacher_torques.py [--seeds 5] [--horizon 20]`` (needs
-``pip install "ilqg_rs[gym]"``).
+``pip install "gymnasium[mujoco]"``).
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ would end the process.
 ``tests/test_hostile.py`` runs the whole catalogue at every site and hypothesis property tests
 of random hostile arrays. Run as a script from the checkout, ``python tests/hostile_cases.py``
 tries the catalogue and prints how many cases of each kind were tried and what they got (the
-figures of the README's "Reliability" section).
+figures of the docs' "Reliability" page).
 """
 
 from __future__ import annotations
@@ -1039,7 +1039,7 @@ COLUMNS = {
 
 
 def main() -> None:
-    """Prints the catalogue's figures as a Markdown table (the README's)."""
+    """Prints the catalogue's figures as a Markdown table (the docs' reliability page)."""
     outcomes, tried = tally()
     kinds = Counter(kind.family for kind in KINDS + INTEGER_KINDS + REAL_KINDS)
     known = set().union(*COLUMNS.values())

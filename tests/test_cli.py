@@ -180,3 +180,17 @@ def test_help_lists_the_exit_codes(tmp_path):
     assert "exit codes" in result.stdout and "4  learning ended without reaching the tolerance" in result.stdout
     result = run_cli("demo", "--help", cwd=tmp_path)
     assert "exit codes: 0 reached the tolerance, 2 bad arguments, 4 did not reach it" in result.stdout
+
+
+def test_each_subcommand_describes_itself_and_the_program_names_itself_as_called(capsys):
+    from ilqg_rs.cli import main
+
+    texts = {"demo": "writes the learning curve", "study": "parameter study", "arm": "Sunrise Toolbox server"}
+    for command, phrase in texts.items():
+        with pytest.raises(SystemExit) as done:
+            main([command, "--help"], prog="ilqg-rs")
+        assert done.value.code == 0
+        shown = " ".join(capsys.readouterr().out.split())
+        assert shown.startswith(f"usage: ilqg-rs {command}") and phrase in shown
+        assert all(other not in shown for name, other in texts.items() if name != command)
+    assert "usage: python -m ilqg_rs" in run_cli("--help", cwd=None).stdout

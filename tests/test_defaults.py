@@ -53,7 +53,7 @@ def test_noisy_measurements_resize_a_recommended_batch_only() -> None:
 
 
 # The table of the Learner's fixed defaults against what states them: the constructor's runtime
-# defaults, its signatures (the binding's and the stub's) and the README.
+# defaults, its signatures (the binding's and the stub's) and the docs' table (docs/method.md).
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ilqg_rs._core.LEARNER_DEFAULTS
@@ -100,8 +100,8 @@ def test_the_signatures_defaults_are_the_tables() -> None:
     assert typed(signature_defaults(written)) == expected
 
 
-def test_the_readmes_table_of_defaults_is_the_cores() -> None:
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+def test_the_docs_table_of_defaults_is_the_cores() -> None:
+    readme = (ROOT / "docs" / "method.md").read_text(encoding="utf-8")
     start, end = "<!-- learner-defaults: start -->", "<!-- learner-defaults: end -->"
     assert readme.count(start) == 1 and readme.count(end) == 1
     section = readme[readme.index(start) : readme.index(end)]

@@ -1,4 +1,4 @@
-"""The README's example (examples/toy_linear.py) runs and learns the toy system."""
+"""The getting-started example (examples/toy_linear.py) runs and learns the toy system."""
 
 import itertools
 import pathlib

@@ -57,3 +57,14 @@ def test_the_fixtures_are_what_they_say(pytester):
     # Off when asked: the fixtures are gone.
     off = pytester.runpytest_subprocess("-p", "no:ilqg_rs", "-p", "no:cacheprovider", "-k", "learner")
     off.stdout.fnmatch_lines(["*fixture 'ilqg_learner' not found*"])
+
+
+def test_the_fake_servers_time_scale_is_an_option(pytester):
+    pytester.makepyfile(
+        test_scale="""
+        def test_scale(ilqg_kst_server):
+            assert ilqg_kst_server.time_scale == 0.01
+        """
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--ilqg-time-scale", "0.01")
+    result.assert_outcomes(passed=1)

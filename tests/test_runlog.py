@@ -550,7 +550,7 @@ def test_truncation_at_any_byte_resumes_identically_or_is_refused(truncation_cas
 @pytest.mark.timeout(1200)  # some 9,000 resumed runs
 def test_truncation_sweep_counts(truncation_case):
     """Every 10th byte offset of the log, counted by where the cut falls and what it gave
-    (printed with ``-s``; the README's reliability figures)."""
+    (printed with ``-s``; the reliability page's figures)."""
     history, data, directory = truncation_case
     counts: dict[tuple[str, str], int] = {}
     for offset in range(0, len(data) + 1, 10):

@@ -9,7 +9,7 @@ rollouts used, which :func:`ilqg_rs.plot.distance_vs_rollouts` draws beside the 
   joint displaced by ``h``) or with Broyden's rank-one update of it after every step (one
   rollout per iteration; a step that does not get closer is undone and the Jacobian measured
   anew);
-* :func:`cma_es`: CMA-ES (Hansen's ``cma`` package, ``pip install "ilqg_rs[cma]"``) on the
+* :func:`cma_es`: CMA-ES (Hansen's ``cma`` package, ``pip install cma``) on the
   measured distance as a function of the joint positions, one rollout per candidate.
 
 The environment is the learner's (``reset``, ``step(u) -> x``, ``distance(x)``, and for the
@@ -217,7 +217,7 @@ def cma_es(
     try:
         import cma
     except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise ImportError('cma_es needs the cma package: pip install "ilqg_rs[cma]"') from exc
+        raise ImportError("cma_es needs the cma package: pip install cma") from exc
     _check_positive("sigma0", sigma0)
     _check_positive("tolerance", tolerance)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:

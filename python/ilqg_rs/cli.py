@@ -1,22 +1,8 @@
-"""Command line.
+"""The command line of ilqg_rs: ``ilqg-rs`` (or ``python -m ilqg_rs``) with a subcommand.
 
-``python -m ilqg_rs demo [--situation S|R] [--mode kinematic|physics] [--cost-model state|task]
-[--seed N] [--tolerance MM] [--max-iterations K] [--output PNG]`` learns the positioning task on
-the bundled iiwa, prints one line per iteration, a summary, and writes the learning curve
-(distance on a log scale) to a PNG.
-
-``python -m ilqg_rs study GRID.json [--seeds N] [--situations S R] [--output FILE.jsonl]
-[--workers N] [--compare-paper]`` runs a parameter study (``ilqg_rs.study.run``) on the bundled
-iiwa and prints the converged settings per situation, the paper's Table I layout when the grid
-has its four parameters. ``--version`` prints the version.
-
-``python -m ilqg_rs arm --host H --target X Y Z [--dry-run] [...]`` learns it on a real KUKA
-LBR iiwa behind the KUKA Sunrise Toolbox server. Before anything moves it checks its arguments,
-the run log (that it is free, and holds nothing but this run: the same target, tool, settings
-and start pose) and the arm's measured joints; it prints the safety envelope, the first
-commands and their predicted motion time, asks for confirmation, then learns, logging every
-rollout. After a failure: restart the server application on the pendant and rerun the same
-command to resume.
+``demo`` learns the positioning task on the bundled iiwa, ``study`` runs a parameter study on
+it, ``arm`` learns it on a real KUKA LBR iiwa behind the KUKA Sunrise Toolbox server; each
+subcommand's ``--help`` says what it does and takes.
 """
 
 from __future__ import annotations
@@ -213,10 +199,35 @@ def _study(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+_DESCRIPTION = "Learn high-precision robot positioning without a geometric model (KL-constrained iLQG)."
+
+_DEMO = (
+    "Learns Cartesian positioning on the bundled MuJoCo iiwa: prints one line per iteration and a summary, "
+    "and writes the learning curve (distance on a log scale) to a PNG."
+)
+
+_STUDY = (
+    "Runs a parameter study (ilqg_rs.study.run) on the bundled iiwa: every setting of the grid with every seed "
+    "and situation, in parallel, resumable from its JSON-lines file; prints the converged settings per "
+    "situation, as the paper's Table I when the grid has its four parameters."
+)
+
+_ARM = (
+    "Learns Cartesian positioning on a real KUKA LBR iiwa behind the KUKA Sunrise Toolbox server. Before "
+    "anything moves it checks its arguments, the run log (that it is free, and holds nothing but this run: the "
+    "same target, tool, settings and start pose) and the arm's measured joints; it prints the safety envelope, "
+    "the first commands and their predicted motion time, asks for confirmation, then learns, logging every "
+    "rollout. After a failure: restart the server application on the pendant and rerun the same command to "
+    "resume."
+)
+
+
+def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+    """Runs the command line with ``argv`` (default ``sys.argv[1:]``) and returns its exit
+    code; ``prog`` names it in the help (default: how it was called)."""
     parser = argparse.ArgumentParser(
-        prog="python -m ilqg_rs",
-        description=__doc__.splitlines()[0],
+        prog=prog,
+        description=_DESCRIPTION,
         epilog=_EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -227,6 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo = commands.add_parser(
         "demo",
         help="learn Cartesian positioning on the bundled MuJoCo iiwa",
+        description=_DEMO,
         epilog="exit codes: 0 reached the tolerance, 2 bad arguments, 4 did not reach it",
     )
     demo.add_argument("--situation", choices=["S", "R"], default="S", help="the paper's set-up (default S)")
@@ -239,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     arm = commands.add_parser(
         "arm",
         help="learn Cartesian positioning on a real iiwa (KUKA Sunrise Toolbox server)",
-        description=__doc__.split("\n\n")[2].replace("\n", " "),
+        description=_ARM,
         epilog=_EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -283,7 +295,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     arm.add_argument("--dry-run", action="store_true", help="print the envelope and the first commands, move nothing")
     arm.add_argument("--yes", action="store_true", help="do not ask for confirmation")
-    studying = commands.add_parser("study", help="run a parameter study on the bundled MuJoCo iiwa")
+    studying = commands.add_parser("study", help="run a parameter study on the bundled MuJoCo iiwa", description=_STUDY)
     studying.add_argument("grid", metavar="GRID.json", help="the grid (name -> list of values) or {grid, seeds, ...}")
     studying.add_argument("--seeds", type=int, default=None, help="seeds per setting (default the file's, or 3)")
     studying.add_argument(

@@ -60,7 +60,7 @@ def distance_vs_rollouts(
     """Distance (mm, log scale) against rollouts used: per method, the median over its runs
     (seeds) and a band between two quantiles of them.
 
-    Every rollout counts, as in the README's tables: a learner's batches, its noise-free
+    Every rollout counts, as in the docs' tables: a learner's batches, its noise-free
     evaluations and confirmations, a baseline's every move. Each run is a step function (its
     distance changes only when it measures a better solution); a run that has stopped keeps its
     last distance.

@@ -36,6 +36,14 @@ def pytest_addoption(parser: Any) -> None:
         dest="ilqg_seed",
         help="seed of the ilqg_learner fixture (default 0)",
     )
+    group.addoption(
+        "--ilqg-time-scale",
+        type=float,
+        default=1.0,
+        dest="ilqg_time_scale",
+        help="wall-clock seconds per second of the fake KST server's motion (default 1: real time; 0.01 is "
+        "a hundred times faster)",
+    )
 
 
 @pytest.fixture
@@ -63,12 +71,17 @@ def ilqg_iiwa_physics() -> Iterator[Any]:
 
 
 @pytest.fixture
-def ilqg_kst_server() -> Iterator[Any]:
-    """A fake KUKA Sunrise Toolbox server on loopback, started; stopped after the test."""
+def ilqg_kst_server(request: Any) -> Iterator[Any]:
+    """A fake KUKA Sunrise Toolbox server on loopback, started; stopped after the test. Its moves
+    take the real arm's time (a 60° move about 8 s) times ``--ilqg-time-scale`` (default 1)."""
     from ilqg_rs.arm import FakeKstServer
     from ilqg_rs.envs import IiwaPositioning
 
-    with IiwaPositioning.situation("R", mode="physics", n_threads=1) as sim, FakeKstServer(sim) as server:
+    scale = float(request.config.getoption("ilqg_time_scale"))
+    with (
+        IiwaPositioning.situation("R", mode="physics", n_threads=1) as sim,
+        FakeKstServer(sim, time_scale=scale) as server,
+    ):
         yield server
 
 

@@ -272,14 +272,14 @@ def from_gymnasium(
         (its initial mean action), e.g. ``Learner(env.x0, u0=np.zeros(env.action_dim))``.
 
     Raises:
-        ImportError: gymnasium is not installed (``pip install "ilqg_rs[gym]"``).
+        ImportError: gymnasium is not installed (``pip install "gymnasium[mujoco]"``).
         TypeError: ``env`` is not a ``gymnasium.Env`` or its actions are not a ``Box``.
         ValueError: a scale that is not a positive number; no way to know the start's distance.
     """
     try:
         import gymnasium  # noqa: F401
     except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise ImportError('from_gymnasium needs gymnasium: pip install "ilqg_rs[gym]"') from exc
+        raise ImportError('from_gymnasium needs gymnasium: pip install "gymnasium[mujoco]"') from exc
     return GymnasiumEnvironment(
         env,
         distance=distance,
