@@ -36,7 +36,10 @@ plugins:
             members_order: source
             filters: ["!^_"]
   - mkdocs-jupyter:
-      execute: false
+      # Executed at the build, so that their pages show the outputs (the notebooks are stored
+      # without them); ILQG_RS_QUICK=1 runs their reduced sizes (CI does).
+      execute: true
+      allow_errors: false
       include: ["notebooks/*.ipynb"]
 nav:
   - Home: index.md
