@@ -21,11 +21,8 @@ from ilqg_rs.trajectories import Trajectories
 __all__ = ["NOISY_SECANT_END", "Run", "before_first_batch", "check_starts", "start_state", "staying_at_start"]
 
 #: On noisy measurements secant steps go on below the tolerance until the measured distance
-#: is below this fraction of it (or they end on their own): a success measured just below the
-#: tolerance seldom survives its confirmation, and a refuted one costs up to
-#: ``max_confirmations`` rollouts and a batch, one more secant step a single rollout
-#: (arm-like noise, 60 seeds, median rollouts S / R: 1.0: 40 / 36, 0.7: 40 / 34.5, 0.5: 39 /
-#: 34.5, 0.3: 41 / 36.5).
+#: is below this fraction of it, so that the success they confirm has a margin (the choice
+#: and its figures: the docs' method page).
 NOISY_SECANT_END = 0.5
 
 

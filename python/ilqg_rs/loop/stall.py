@@ -15,13 +15,7 @@ __all__ = ["STALL_FLOOR", "STALL_ITERATIONS", "STALL_SHRINK", "restart_seed", "s
 
 #: A run has stalled when each of its last ``STALL_ITERATIONS`` iterations kept the distance
 #: above ``STALL_SHRINK`` of the one before, all of them above ``STALL_FLOOR`` times the
-#: tolerance: held in a local minimum, typically a path that drove a joint to its limit with
-#: the target beyond it. Measured on the kinematic iiwa, task model, 500 seeds each of S and
-#: R: the 17 runs of S held at joint 1's limit (60 mm from the target) are found stalled after
-#: 4 to 8 iterations, and no run that reaches the tolerance on its own stalls first; with one
-#: iteration instead of two, 22 runs of S's first 200 stalled, 15 of them on their way. On the
-#: full pose (three tool points, 60 seeds) 0.95 spared one slow run of R a restart and
-#: restarted two of S later, for 56 and 46 more rollouts.
+#: tolerance: held in a local minimum (how the values were chosen: the docs' method page).
 STALL_ITERATIONS = 2
 STALL_SHRINK = 0.9
 STALL_FLOOR = 10.0
