@@ -116,7 +116,8 @@ def student_t_quantile(p: float, dof: int) -> float:
 
     The distribution function is ``1 - I_x(dof/2, 1/2) / 2`` for ``t > 0``, ``x = dof / (dof +
     t^2)``, with the regularised incomplete beta ``I`` by its continued fraction; the quantile
-    is found by bisection to full precision.
+    is found by bisection to full precision. Written out so that the package needs no SciPy
+    for one quantile (the tests compare it with tabulated values).
     """
     if not (0.0 < p < 1.0) or dof < 1:
         raise ValueError(f"p, dof: expected p in (0, 1) and dof >= 1, got {p}, {dof}")

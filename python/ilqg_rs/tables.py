@@ -279,7 +279,9 @@ def _label(value: Any) -> str:
 
 
 def to_markdown(table, title: str | None = None, bold: bool = True) -> str:
-    """Markdown of a :func:`table_i` table (no ``tabulate`` needed).
+    """Markdown of a :func:`table_i` table. Written out, not ``DataFrame.to_markdown``: that
+    needs ``tabulate``, a dependency for one table, and cannot bold the converged cells or
+    write a block's ``cov_ini`` once.
 
     One table; the ``cov_ini`` value is written on the first row of its block; converged
     cells are bold (when ``bold``). A legend and the count of converged settings follow.
@@ -356,7 +358,8 @@ def to_latex(table, caption: str | None = None, label: str | None = None, bold: 
     preamble needs ``\usepackage{booktabs}``, and ``amssymb`` for ``\checkmark``).
 
     The ``cov_ini`` value is written on the first row of its block, a ``\midrule`` between
-    blocks; converged cells are bold (when ``bold``). No jinja2 needed.
+    blocks; converged cells are bold (when ``bold``). Written out, not ``Styler.to_latex``: that
+    needs jinja2 at run time, and its block rows and rules would be styled by hand anyway.
 
     Args:
         table: a :func:`table_i` table (with ``compare="paper"`` too).

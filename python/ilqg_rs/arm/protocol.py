@@ -106,6 +106,7 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
+import mujoco
 import numpy as np
 
 __all__ = [
@@ -313,19 +314,17 @@ def move_duration(
 
 
 def abc_to_matrix(a: float, b: float, c: float) -> np.ndarray:
-    """KUKA's ``A, B, C`` (radians) as a rotation matrix ``Rz(A) Ry(B) Rx(C)``."""
-    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
-    return np.array(
-        [
-            [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
-            [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
-            [-sb, cb * sc, cb * cc],
-        ]
-    )
+    """KUKA's ``A, B, C`` (radians) as a rotation matrix ``Rz(A) Ry(B) Rx(C)``: intrinsic z, y,
+    x rotations, by MuJoCo's own conversions."""
+    quat, mat = np.empty(4), np.empty(9)
+    mujoco.mju_euler2Quat(quat, np.array([a, b, c], dtype=np.float64), "zyx")
+    mujoco.mju_quat2Mat(mat, quat)
+    return mat.reshape(3, 3)
 
 
 def matrix_to_abc(rot: np.ndarray) -> tuple[float, float, float]:
-    """The inverse of :func:`abc_to_matrix` (``B`` in [-pi/2, pi/2])."""
+    """The inverse of :func:`abc_to_matrix` (``B`` in [-pi/2, pi/2]). Written out: MuJoCo has
+    no conversion from a matrix to Euler angles, and the closed form is three arctangents."""
     rot = np.asarray(rot, dtype=np.float64)
     b = math.atan2(-rot[2, 0], math.hypot(rot[2, 1], rot[2, 2]))
     if math.hypot(rot[0, 0], rot[1, 0]) < 1e-12:  # gimbal lock: put everything in A
