@@ -142,19 +142,10 @@ def point_mass_case(seeds: int):
 
 
 def reacher_case(seeds: int):
-    import gymnasium
-
-    from ilqg_rs.envs import from_gymnasium
+    from ilqg_rs.envs import reacher_v5
 
     for seed in range(seeds):
-        # Observation: cos q (2), sin q (2), the target (2), q' (2), fingertip - target (x, y).
-        env = from_gymnasium(
-            gymnasium.make("Reacher-v5"),
-            distance=lambda o: 1000.0 * float(np.linalg.norm(o[8:10])),
-            tool_points=lambda o: 1000.0 * np.array([[o[8], o[9], 0.0]]),
-            reset_seed=seed,
-            exact_measurements=True,
-        )
+        env = reacher_v5(seed)
         learner = ilqg_rs.Learner(
             env.x0, u0=np.zeros(env.action_dim), horizon=20, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=seed
         )

@@ -40,18 +40,9 @@ def make(case: str, seed: int):
 
     horizon = HORIZONS[case]
     if case == "Reacher-v5":
-        import gymnasium
+        from ilqg_rs.envs import reacher_v5
 
-        from ilqg_rs.envs import from_gymnasium
-
-        # Observation: cos q (2), sin q (2), the target (2), q' (2), fingertip - target (x, y).
-        env = from_gymnasium(
-            gymnasium.make("Reacher-v5"),
-            distance=lambda o: 1000.0 * float(np.linalg.norm(o[8:10])),
-            tool_points=lambda o: 1000.0 * np.array([[o[8], o[9], 0.0]]),
-            reset_seed=seed,
-            exact_measurements=True,
-        )
+        env = reacher_v5(seed)
         targets = [[0.0, 0.0, 0.0]]
     else:
         from ilqg_rs.envs import IiwaPositioning

@@ -3,9 +3,9 @@ of the horizon.
 
 Reacher-v5 is a two-joint planar arm driven by two torques in [-1, 1]; its observation holds
 cos q, sin q, the target, the joints' velocities and the fingertip-to-target vector (x, y in
-metres). ``from_gymnasium`` turns it into an environment for ``ilqg_rs.learn`` with that vector
-(in mm) as the tool point, whose target is then the origin; the seed of ``reset`` picks the
-target. ``learn`` sees that the action is not the next state and steps open loop (the LQR's
+metres). ``ilqg_rs.envs.reacher_v5`` turns it into an environment for ``ilqg_rs.learn`` with
+that vector (in mm) as the tool point, whose target is then the origin; the seed of ``reset``
+picks the target. ``learn`` sees that the action is not the next state and steps open loop (the LQR's
 commands along the model's mean path, ``Learner.feedback`` False).
 
 Run ``python examples/reacher_torques.py [--seeds 5] [--horizon 20]`` (needs
@@ -19,23 +19,9 @@ import argparse
 import numpy as np
 
 
-def reacher(seed: int):
-    """Reacher-v5 with the target of ``reset(seed=seed)``, as an ``ilqg_rs`` environment."""
-    import gymnasium
-
-    from ilqg_rs.envs import from_gymnasium
-
-    return from_gymnasium(
-        gymnasium.make("Reacher-v5"),
-        distance=lambda o: 1000.0 * float(np.linalg.norm(o[8:10])),
-        tool_points=lambda o: 1000.0 * np.array([[o[8], o[9], 0.0]]),
-        reset_seed=seed,
-        exact_measurements=True,
-    )
-
-
 def main() -> None:
     import ilqg_rs
+    from ilqg_rs.envs import reacher_v5
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
@@ -43,7 +29,7 @@ def main() -> None:
     args = parser.parse_args()
     print("seed  start mm  final mm  rollouts  iterations")
     for seed in range(args.seeds):
-        env = reacher(seed)
+        env = reacher_v5(seed)
         learner = ilqg_rs.Learner(
             env.x0, u0=np.zeros(2), horizon=args.horizon, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=seed
         )

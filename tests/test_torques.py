@@ -182,20 +182,13 @@ def test_learn_runs_through_the_torques_and_comes_closer(torque_env):
 
 
 def test_reacher_v5_reaches_its_target_through_torques():
-    gymnasium = pytest.importorskip("gymnasium")
+    pytest.importorskip("gymnasium")
     pytest.importorskip("mujoco")
-    from ilqg_rs.envs import from_gymnasium
+    from ilqg_rs.envs import reacher_v5
 
     reached = []
-    for seed in (0, 2):
-        # Observation: cos q (2), sin q (2), the target (2), q' (2), fingertip - target (x, y).
-        env = from_gymnasium(
-            gymnasium.make("Reacher-v5"),
-            distance=lambda o: 1000.0 * float(np.linalg.norm(o[8:10])),
-            tool_points=lambda o: 1000.0 * np.array([[o[8], o[9], 0.0]]),
-            reset_seed=seed,
-            exact_measurements=True,
-        )
+    for seed in (0, 2):  # two of the 20 targets that benchmarks/torques.py measures
+        env = reacher_v5(seed)
         learner = ilqg_rs.Learner(
             env.x0, u0=np.zeros(2), horizon=20, cost_model="task", targets=[[0.0, 0.0, 0.0]], seed=seed
         )

@@ -8,7 +8,7 @@ in :mod:`.gym_env` (needs ``gymnasium``); two other arms' MJCF files in :mod:`.a
 """
 
 from .arm_models import ARM_MAX_JOINT_SPEED, ARM_MODELS_DIR, arm_model_path
-from .gym_adapter import GymnasiumEnvironment, from_gymnasium
+from .gym_adapter import GymnasiumEnvironment, from_gymnasium, reacher_v5
 from .iiwa import DEFAULT_MODEL_PATH, IIWA_MAX_JOINT_SPEED, R_TCP_OFFSET, IiwaPositioning, Rollouts
 from .noise import MeasurementNoise
 from .torque import IIWA_MAX_TORQUE, IiwaTorque
@@ -27,4 +27,5 @@ __all__ = [
     "Rollouts",
     "arm_model_path",
     "from_gymnasium",
+    "reacher_v5",
 ]

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GymnasiumEnvironment", "from_gymnasium"]
+__all__ = ["GymnasiumEnvironment", "from_gymnasium", "reacher_v5"]
 
 # States whose reward-based distance is remembered (the rollouts of a few batches).
 _REMEMBERED = 4096
@@ -291,4 +291,36 @@ def from_gymnasium(
         tool_points=tool_points,
         exact_measurements=exact_measurements,
         action_is_next_state=action_is_next_state,
+    )
+
+
+def _fingertip_distance(observation: Any) -> float:
+    """Reacher-v5's fingertip-to-target distance, mm (the observation's last two entries)."""
+    return 1000.0 * float(np.linalg.norm(observation[8:10]))
+
+
+def _fingertip_point(observation: Any) -> np.ndarray:
+    """Reacher-v5's fingertip-to-target vector as a tool point (1, 3) mm, whose target is 0."""
+    return 1000.0 * np.array([[observation[8], observation[9], 0.0]])
+
+
+def reacher_v5(reset_seed: int = 0) -> GymnasiumEnvironment:
+    """Gymnasium's ``Reacher-v5`` (two torques in [-1, 1]; the observation holds cos q, sin q,
+    the target, the joints' velocities and the fingertip-to-target vector in metres) as an
+    environment: its distance and tool point are that vector in mm, whose target is the origin
+    (``targets=[[0, 0, 0]]`` for the task model); ``reset_seed`` picks the target.
+
+    Raises:
+        ImportError: Gymnasium's MuJoCo tasks are not installed (``pip install "gymnasium[mujoco]"``).
+    """
+    try:
+        import gymnasium
+    except ImportError as exc:
+        raise ImportError('reacher_v5 needs gymnasium: pip install "gymnasium[mujoco]"') from exc
+    return from_gymnasium(
+        gymnasium.make("Reacher-v5"),
+        distance=_fingertip_distance,
+        tool_points=_fingertip_point,
+        reset_seed=reset_seed,
+        exact_measurements=True,
     )
