@@ -43,7 +43,7 @@ pub struct LinearGaussian {
     pub precision: Vec<DMatrix<f64>>,
     /// `log det S_t`.
     pub log_det_cov: Vec<f64>,
-    /// The safety envelope [`LinearGaussian::act`] applies (requires `m = n`: the action is the
+    /// The safety envelope [`LinearGaussian::act`] applies (with a `max_step`, `m = n`: the action is the
     /// joint target, the state the current joints); `None` for a plain controller.
     pub envelope: Option<SafetyEnvelope>,
 }
@@ -217,16 +217,17 @@ impl LinearGaussian {
     /// A copy carrying `envelope` (or none).
     ///
     /// # Errors
-    /// `Shape` unless the envelope has `m` joints and the controller `m = n`.
+    /// `Shape` unless the envelope has `m` actions (and the controller `m = n` for an envelope
+    /// with a `max_step`).
     pub fn with_envelope(&self, envelope: Option<SafetyEnvelope>) -> Result<Self> {
         if let Some(e) = &envelope {
             let (m, n) = (self.action_dim(), self.state_dim());
-            if e.dim() != m || m != n {
+            if e.dim() != m || (e.needs_joints() && m != n) {
+                let needed =
+                    if e.needs_joints() { " and m = n (its max_step needs the state to be the joints)" } else { "" };
                 return Err(shape_error(
                     "envelope",
-                    format!(
-                        "{m} joints for a controller with m = n (the state is the joints), (T, m, n) = (T, {m}, {n})"
-                    ),
+                    format!("{m} actions{needed}, (T, m, n) = (T, {m}, {n})"),
                     format!("{} joints", e.dim()),
                 ));
             }

@@ -150,14 +150,21 @@ impl SafetyEnvelope {
         self.mode
     }
 
-    /// The allowed box `(lo, hi)` of each joint for the current joints `x` `(m,)`; `lo > hi`
-    /// when it is empty.
+    /// Whether the envelope bounds a command relative to the current joints (`max_step`), so
+    /// that the state it is given must be the joints `(m,)`; otherwise any state will do (a
+    /// box, and a distance from a fixed centre, bound torques as well as joint targets).
+    pub fn needs_joints(&self) -> bool {
+        self.max_step.is_some()
+    }
+
+    /// The allowed box `(lo, hi)` of each joint for the current joints `x` (`(m,)` with a
+    /// `max_step`; any state without one, unused); `lo > hi` when it is empty.
     ///
     /// # Errors
     /// `Shape` for a wrong length, `NonFinite` for NaN/Inf in `x`.
     pub fn allowed(&self, x: &[f64]) -> Result<Vec<(f64, f64)>> {
         let m = self.dim();
-        if x.len() != m {
+        if self.needs_joints() && x.len() != m {
             return Err(shape_error("x", format!("(m,) = ({m},)"), format!("({},)", x.len())));
         }
         check_finite("x", x)?;
@@ -242,6 +249,17 @@ mod tests {
             mode,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn a_box_takes_any_state_and_a_max_step_only_the_joints() {
+        let boxed =
+            SafetyEnvelope::new(vec![-1.0, -1.0], vec![1.0, 1.0], None, None, None, EnvelopeMode::Clip).unwrap();
+        let mut u = [3.0, -0.5];
+        assert!(boxed.apply(&mut u, &[0.0; 14]).unwrap());
+        assert_eq!(u, [1.0, -0.5]);
+        assert!(!boxed.needs_joints() && envelope(EnvelopeMode::Clip).needs_joints());
+        assert!(envelope(EnvelopeMode::Clip).allowed(&[0.0; 3]).is_err());
     }
 
     #[test]

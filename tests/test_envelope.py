@@ -294,8 +294,16 @@ def test_learner_controllers_carry_the_envelope():
     assert ilqg_rs.Learner(np.zeros(3)).controller.envelope is None
     with pytest.raises(ValueError, match="envelope"):
         ilqg_rs.Learner(np.zeros(2), envelope=e)
-    with pytest.raises(ValueError, match="envelope"):
-        ilqg_rs.Learner(np.zeros(3), u0=np.zeros(2), envelope=SafetyEnvelope([0.0, 0.0], [1.0, 1.0]))
+    # A box bounds actions that are not the joints too (torques); a max_step needs the joints.
+    torques = SafetyEnvelope([-5.0, -5.0], [5.0, 5.0])
+    boxed = ilqg_rs.Learner(np.zeros(3), u0=np.zeros(2), envelope=torques)
+    np.testing.assert_array_equal(boxed.controller.act(0, np.full(3, 9.0), np.full(2, 50.0)), [5.0, 5.0])
+    with pytest.raises(ValueError, match=r"envelope.*max_step"):
+        ilqg_rs.Learner(np.zeros(3), u0=np.zeros(2), envelope=SafetyEnvelope([-5.0, -5.0], [5.0, 5.0], max_step=0.5))
+    np.testing.assert_array_equal(torques.apply([7.0, -1.0], np.zeros(14)), [5.0, -1.0])
+    assert torques.contains(np.array([[0.5, 0.5]] * 2), np.zeros((2, 5))).all()
+    with pytest.raises(ValueError, match="x"):
+        SafetyEnvelope([0.0, 0.0], [1.0, 1.0], max_step=0.5).apply([0.5, 0.5], np.zeros(3))
 
 
 def test_learner_state_round_trips_with_the_envelope(tmp_path):

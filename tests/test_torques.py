@@ -167,6 +167,26 @@ def test_torque_options_are_checked():
         IiwaPositioning.situation("S", mode="torque", settle_time=1.0)
 
 
+def test_an_envelope_of_torques_bounds_every_torque_the_learner_commands(torque_env):
+    limits = torque_env.joint_limits
+    envelope = ilqg_rs.SafetyEnvelope(0.5 * limits[:, 0], 0.5 * limits[:, 1])  # half KUKA's torques
+    learner = ilqg_rs.Learner(
+        torque_env.x0,
+        u0=np.zeros(7),
+        horizon=5,
+        cost_model="task",
+        targets=torque_env.target_points,
+        seed=0,
+        envelope=envelope,
+        cov_ini=400.0,  # exploration that would pass the envelope's bounds
+    )
+    batch = ilqg_rs.run_rollouts(torque_env, learner.controller, learner.sample_noise())
+    assert np.all(np.abs(batch.actions) <= 0.5 * limits[:, 1])
+    assert np.any(np.abs(batch.actions) == 0.5 * limits[:, 1])  # clipped there, not by the arm
+    ilqg_rs.learn(torque_env, learner, progress=False, max_iterations=1)
+    assert all(c.envelope == envelope for c in [learner.controller, *learner.candidates])
+
+
 def test_learn_runs_through_the_torques_and_comes_closer(torque_env):
     learner = ilqg_rs.Learner(
         torque_env.x0, u0=np.zeros(7), horizon=10, cost_model="task", targets=torque_env.target_points, seed=0

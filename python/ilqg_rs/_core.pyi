@@ -116,7 +116,9 @@ class SafetyEnvelope:
     [center_i - max_distance_i, center_i + max_distance_i]`` (the last two only when given).
     ``mode="clip"`` clamps a command into the box, ``mode="refuse"`` raises
     ``EnvelopeViolation`` instead. An empty box, and NaN/Inf in ``u`` or ``x``, are errors in
-    either mode: nothing passes unchecked.
+    either mode: nothing passes unchecked. Without a ``max_step`` the state ``x`` may be any
+    state (n,): a box, and a distance from a fixed center, bound torques as well as joint
+    targets; with one, ``x`` is the joints (m,).
 
     ``SafetyEnvelope(low, high, max_step=None, center=None, max_distance=None, mode="clip")``
     with ``low``, ``high`` (m,) (``low < high``), ``max_step`` (m,) (>= 0), ``center`` (m,)
@@ -167,7 +169,8 @@ class SafetyEnvelope:
 
         Args:
             u: one command (m,) or a batch (B, m).
-            x: the current joints, the same shape as ``u``.
+            x: the current joints, the same shape as ``u`` (with a ``max_step``), or any
+                state (n,) or (B, n).
 
         Returns:
             ``u`` clipped into the allowed box (``mode="clip"``), or ``u`` unchanged when
@@ -178,8 +181,9 @@ class SafetyEnvelope:
             ValueError: a wrong shape, NaN/Inf in ``u`` or ``x``.
         """
     def contains(self, u: ArrayLike, x: ArrayLike) -> bool | NDArray[np.bool_]:
-        """Whether the commands lie in the envelope at the current joints: a bool for ``u``,
-        ``x`` (m,), a bool array (B,) for (B, m). False where a box is empty.
+        """Whether the commands lie in the envelope at the current joints (any state without a
+        ``max_step``): a bool for ``u`` (m,), a bool array (B,) for (B, m). False where a box is
+        empty.
 
         Raises:
             ValueError: a wrong shape, NaN/Inf in ``u`` or ``x``.
@@ -467,7 +471,8 @@ class Learner:
             None: no bounds.
         bound_margin: the distance kept from the bounds, in action units (>= 0; checked only
             with ``bounds``).
-        envelope: a ``SafetyEnvelope`` with m = n joints, carried by every controller handed
+        envelope: a ``SafetyEnvelope`` of the m actions (with a ``max_step``, m = n: the state
+            is the joints), carried by every controller handed
             out (``controller``, ``candidates``), so their ``act`` keeps each action inside
             it; pass the actions actually executed to ``tell``. When ``bounds`` is None, the
             envelope's ``low``/``high`` are the bounds. Saved with the learner. None: no

@@ -304,7 +304,8 @@ pub struct Config {
     pub bounds: Option<(Vec<f64>, Vec<f64>)>,
     pub bound_margin: f64,
     /// The safety envelope carried by every controller handed out
-    /// ([`super::Learner::rollout_controller`], [`super::Learner::candidates`]); needs `m = n`.
+    /// ([`super::Learner::rollout_controller`], [`super::Learner::candidates`]); with a
+    /// `max_step`, `m = n`.
     pub envelope: Option<SafetyEnvelope>,
     pub seed: u64,
     /// Sample reuse (see `reuse`): the weight in the regressions of a past sample that the
@@ -502,14 +503,13 @@ impl Config {
         }
         if let Some(e) = &self.envelope {
             let (n, m) = (self.x0.len(), self.u0.len());
-            if e.dim() != m || m != n {
-                return Err(invalid(
-                    "envelope",
-                    format!(
-                        "expected {m} joints with m = n (the state is the joints), got {} joints for n = {n}, m = {m}",
-                        e.dim()
-                    ),
-                ));
+            if e.dim() != m || (e.needs_joints() && m != n) {
+                let expected = if e.needs_joints() && m != n {
+                    format!("an envelope without max_step where the state is not the joints (n = {n}, m = {m})")
+                } else {
+                    format!("{m} actions")
+                };
+                return Err(invalid("envelope", format!("expected {expected}, got {} joints", e.dim())));
             }
         }
         if let Some((low, high)) = &self.bounds {

@@ -62,10 +62,14 @@ fn optional_vector<'py>(py: Python<'py>, v: Option<&[f64]>) -> Option<Bound<'py,
     v.map(|v| vector_array(py, v))
 }
 
+/// Commands and states as flat vectors, the length of a state, and the batch size (`None`
+/// for a single command).
+type Commands = (Vec<f64>, Vec<f64>, usize, Option<usize>);
+
 impl PySafetyEnvelope {
-    /// `u` and `x` of the same shape, (m,) or (B, m), as flat vectors with the batch size
-    /// (`None` for a single command).
-    fn commands(&self, u: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, Vec<f64>, Option<usize>)> {
+    /// `u` (m,) or (B, m) and `x` (n,) or (B, n) (`n = m`, the joints, for a max_step) as flat
+    /// vectors, with the length of a state and the batch size (`None` for a single command).
+    fn commands(&self, u: &Bound<'_, PyAny>, x: &Bound<'_, PyAny>) -> PyResult<Commands> {
         let m = self.inner.dim();
         let u = as_array("u", u)?;
         let u = u.as_array();
@@ -78,11 +82,15 @@ impl PySafetyEnvelope {
         };
         let x = as_array("x", x)?;
         let x = x.as_array();
+        // The joints (m,) for a max_step; any state otherwise (the torque bounds of an arm).
+        let width = self.inner.needs_joints().then_some(m);
+        let name = if width.is_some() { "m" } else { "n" };
         match batch {
-            None => check_shape("x", &x, &["m"], &[Some(m)])?,
-            Some(b) => check_shape("x", &x, &["B", "m"], &[Some(b), Some(m)])?,
+            None => check_shape("x", &x, &[name], &[width])?,
+            Some(b) => check_shape("x", &x, &["B", name], &[Some(b), width])?,
         }
-        Ok((u.iter().copied().collect(), x.iter().copied().collect(), batch))
+        let row = if batch.is_none() { x.len() } else { x.shape()[1] };
+        Ok((u.iter().copied().collect(), x.iter().copied().collect(), row, batch))
     }
 }
 
@@ -152,9 +160,9 @@ impl PySafetyEnvelope {
     /// The commands u brought into the envelope at the current joints x (same shape, (m,) or
     /// (B, m)): clipped, or refused with EnvelopeViolation; a new array.
     fn apply<'py>(&self, py: Python<'py>, u: &Bound<'py, PyAny>, x: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-        let (mut u, x, batch) = self.commands(u, x)?;
+        let (mut u, x, row, batch) = self.commands(u, x)?;
         let m = self.inner.dim();
-        for (ub, xb) in u.chunks_mut(m).zip(x.chunks(m)) {
+        for (ub, xb) in u.chunks_mut(m).zip(x.chunks(row.max(1))) {
             self.inner.apply(ub, xb)?;
         }
         let array = Array1::from_vec(u).into_pyarray(py);
@@ -172,11 +180,11 @@ impl PySafetyEnvelope {
         u: &Bound<'py, PyAny>,
         x: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let (u, x, batch) = self.commands(u, x)?;
+        let (u, x, row, batch) = self.commands(u, x)?;
         let m = self.inner.dim();
         let inside = u
             .chunks(m)
-            .zip(x.chunks(m))
+            .zip(x.chunks(row.max(1)))
             .map(|(ub, xb)| self.inner.contains(ub, xb))
             .collect::<crate::Result<Vec<bool>>>();
         let inside = inside?;

@@ -9,7 +9,8 @@ point's at the state it is measured in; ``learn`` judges the one at the end of t
 Safety as on the arm: the torques are KUKA's maximum torques at most (the actions' bounds, as
 ``joint_limits``, and the model's ``forcerange``: a torque beyond them is clipped, and the
 clipped one is what the rollouts report), the joints stop at their limits (the model's joint
-ranges), and the simulation checks every state it reports.
+ranges), the simulation checks every state it reports, and a learner's ``SafetyEnvelope`` of
+torques (a box, ``SafetyEnvelope(low, high)``) bounds every torque its controllers command.
 """
 
 from __future__ import annotations
