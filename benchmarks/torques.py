@@ -14,7 +14,7 @@ rollouts of those that reach 0.1 mm (median and worst), and why the others stopp
 The task cost model with the line search, 16 iterations at most, default settings otherwise.
 
 Usage: ``python benchmarks/torques.py [--seeds 20] [--cases Reacher-v5 "iiwa S" "iiwa R"]
-[--workers 2]`` (Reacher-v5 needs ``pip install "gymnasium[mujoco]"``).
+[--workers 2] [--horizon T] [--learner JSON] [--env JSON]`` (Reacher-v5 needs ``pip install "gymnasium[mujoco]"``).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import concurrent.futures as cf
+import json
 import time
 
 import numpy as np
@@ -34,11 +35,12 @@ HORIZONS = {"Reacher-v5": 20, "iiwa S": 20, "iiwa R": 20}
 STEPS = {"open loop": None, "feedback": True}
 
 
-def make(case: str, seed: int):
-    """The environment and a fresh task-model learner of ``case`` for ``seed``."""
+def make(case: str, seed: int, horizon: int | None = None, learner_options=None, env_options=None):
+    """The environment and a fresh task-model learner of ``case`` for ``seed`` (over its
+    default horizon unless ``horizon`` is given; more Learner and iiwa options if given)."""
     import ilqg_rs
 
-    horizon = HORIZONS[case]
+    horizon = horizon or HORIZONS[case]
     if case == "Reacher-v5":
         from ilqg_rs.envs import reacher_v5
 
@@ -47,18 +49,24 @@ def make(case: str, seed: int):
     else:
         from ilqg_rs.envs import IiwaPositioning
 
-        env = IiwaPositioning.situation(case[-1], mode="torque", n_threads=1)
+        env = IiwaPositioning.situation(case[-1], mode="torque", n_threads=1, **(env_options or {}))
         targets = env.target_points
     learner = ilqg_rs.Learner(
-        env.x0, u0=np.zeros(env.action_dim), horizon=horizon, cost_model="task", targets=targets, seed=seed
+        env.x0,
+        u0=np.zeros(env.action_dim),
+        horizon=horizon,
+        cost_model="task",
+        targets=targets,
+        seed=seed,
+        **(learner_options or {}),
     )
     return env, learner
 
 
-def run(case: str, step: str, seed: int) -> dict:
+def run(case: str, step: str, seed: int, horizon=None, learner_options=None, env_options=None) -> dict:
     import ilqg_rs
 
-    env, learner = make(case, seed)
+    env, learner = make(case, seed, horizon, learner_options, env_options)
     if STEPS[step] is not None:
         learner.feedback = STEPS[step]
     start = time.perf_counter()
@@ -83,6 +91,11 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=list(HORIZONS), choices=list(HORIZONS))
     parser.add_argument("--steps", nargs="+", default=list(STEPS), choices=list(STEPS))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--horizon", type=int, default=None, help="steps (default 20)")
+    parser.add_argument(
+        "--learner", type=json.loads, default={}, help="more Learner options, JSON: '{\"cov_ini\": 0.01}'"
+    )
+    parser.add_argument("--env", type=json.loads, default={}, help="more options of the iiwa's torque mode, JSON")
     args = parser.parse_args()
     print(f"Task model, line search, at most 16 iterations, {args.seeds} seeds.\n")
     print("| case | steps | within 1 mm | within 0.1 mm | rollouts median (worst) | others stopped by | wall s |")
@@ -90,7 +103,9 @@ def main() -> None:
     with cf.ProcessPoolExecutor(args.workers) as pool:
         for case in args.cases:
             for step in args.steps:
-                results = list(pool.map(run, [case] * args.seeds, [step] * args.seeds, range(args.seeds)))
+                every = [args.horizon, args.learner, args.env]
+                runs = [case] * args.seeds, [step] * args.seeds, range(args.seeds), *([x] * args.seeds for x in every)
+                results = list(pool.map(run, *runs))
                 distances = np.array([r["distance"] for r in results])
                 reached = [r for r, d in zip(results, distances, strict=True) if d < 0.1]
                 rollouts = [r["rollouts"] for r in reached]

@@ -158,6 +158,41 @@ def test_the_arrival_point_leads_the_tool_point_by_its_velocity():
         assert env.distance(x) == pytest.approx(float(np.linalg.norm(points[0] - env.target)))
 
 
+def test_another_arm_in_torques_has_its_own_joints_and_limits():
+    from ilqg_rs.envs import arm_model_path
+
+    joints = [f"joint{i}" for i in range(1, 7)]
+    options = {"model_path": arm_model_path("arm6"), "joint_names": joints, "n_threads": 1}
+    with IiwaTorque(target=(700.0, 350.0, 400.0), x0=[0.0, 30.0, 60.0, 0.0, 60.0, 0.0], **options) as env:
+        assert (env.state_dim, env.action_dim) == (12, 6)
+        np.testing.assert_array_equal(env.joint_limits[:, 1], [150, 150, 150, 28, 28, 28])  # its forcerange
+        x = env.reset()
+        for _ in range(10):
+            x = env.step(np.zeros(6))
+        np.testing.assert_allclose(x, env.x0, atol=1e-6)  # its gravity compensated too
+        learner = ilqg_rs.Learner(
+            env.x0, u0=np.zeros(6), horizon=5, cost_model="task", targets=env.target_points, seed=0
+        )
+        history = ilqg_rs.learn(env, learner, progress=False, max_iterations=2)
+        assert history.best_distance < history.initial_distance and not learner.feedback
+
+
+def test_bad_states_and_torques_are_refused_naming_them(torque_env):
+    with pytest.raises(ValueError, match="u"):
+        torque_env.step(np.full(7, np.nan))
+    with pytest.raises(ValueError, match="u"):
+        torque_env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="x"):
+        torque_env.distance(np.zeros(7))
+    with pytest.raises(ValueError, match="x"):
+        torque_env.tool_points(np.full(14, np.inf))
+    with pytest.raises(ValueError, match="noise"):
+        torque_env.rollouts(
+            ilqg_rs.LinearGaussian(np.zeros((2, 7, 14)), np.zeros((2, 7)), np.tile(np.eye(7), (2, 1, 1))),
+            np.zeros((1, 3, 7)),
+        )
+
+
 def test_torque_options_are_checked():
     with pytest.raises(ValueError, match="step_time"):
         IiwaTorque(target=[500.0, 500.0, 500.0], step_time=0.003)
@@ -165,6 +200,10 @@ def test_torque_options_are_checked():
         IiwaTorque(target=[500.0, 500.0, 500.0], arrival_weight=-1.0)
     with pytest.raises(TypeError, match="settle_time"):
         IiwaPositioning.situation("S", mode="torque", settle_time=1.0)
+    with pytest.raises(ValueError, match="n_threads"):
+        IiwaTorque(target=[500.0, 500.0, 500.0], n_threads=0)
+    with pytest.raises(ValueError, match="target"):
+        IiwaTorque(target=[500.0, np.nan, 500.0])
 
 
 def test_an_envelope_of_torques_bounds_every_torque_the_learner_commands(torque_env):
@@ -217,3 +256,5 @@ def test_reacher_v5_reaches_its_target_through_torques():
         final = ilqg_rs.run_rollouts(env, learner.controller, np.zeros((1, 20, 2))).distances[0, -1]
         reached.append(history.converged and final < 0.1)
     assert all(reached)
+    with pytest.raises(ValueError, match="reset_seed"):
+        reacher_v5(-1)

@@ -89,8 +89,10 @@ class GymnasiumEnvironment:
             raise TypeError(
                 f"tool_points: expected a function of the observation -> (P, 3) mm, got {type(tool_points).__name__}"
             )
-        if reset_seed is not None and (isinstance(reset_seed, bool) or not isinstance(reset_seed, numbers.Integral)):
-            raise ValueError(f"reset_seed: expected an integer or None, got {reset_seed!r}")
+        if reset_seed is not None and (
+            isinstance(reset_seed, bool) or not isinstance(reset_seed, numbers.Integral) or reset_seed < 0
+        ):
+            raise ValueError(f"reset_seed: expected an integer >= 0 or None, got {reset_seed!r}")
         if not isinstance(exact_measurements, bool):
             raise ValueError(f"exact_measurements: expected True or False, got {exact_measurements!r}")
         if not isinstance(action_is_next_state, bool):

@@ -41,7 +41,7 @@ class IiwaTorque:
 
     Args:
         target: (3,) mm, the tool point's target in the base frame.
-        x0: (7,) degrees, the joints at rest at the start (default 0).
+        x0: (n,) degrees, the joints at rest at the start (default 0; n = 7 for the iiwa).
         tcp_offset: the tool point in the flange frame, mm (a length along the flange z
             axis, or (3,)).
         step_time: seconds each action is held (a multiple of the model's 2 ms time step).
@@ -49,8 +49,11 @@ class IiwaTorque:
             point ``p + arrival_weight * v`` (``v`` the tool point's velocity, mm/s) targets
             the same target, so that the task model's cost asks the arm to arrive and stay;
             the distance stays the position's.
-        model_path: an MJCF of the iiwa with one position servo per joint (the bundled
-            ``iiwa14.xml`` by default): its servos are turned into torque motors.
+        model_path: an MJCF of an arm with one position servo per joint and its torque limits
+            as the servos' ``forcerange`` (the bundled ``iiwa14.xml`` by default): the servos
+            are turned into torque motors.
+        joint_names, site: the arm's joints and the site its tool hangs from, as for
+            :class:`IiwaPositioning` (default the iiwa's seven joints and ``"flange"``).
         n_threads: simulation threads of a batch of rollouts (default: all cores).
 
     Raises:
@@ -71,10 +74,14 @@ class IiwaTorque:
         step_time: float = 0.05,
         arrival_weight: float = 0.0,
         model_path: str | os.PathLike | None = None,
+        joint_names: Sequence[str] | None = None,
+        site: str | None = None,
         n_threads: int | None = None,
     ):
         # The kinematics, the tool and the targets are the position-commanded task's.
-        self.kinematics: IiwaPositioning = IiwaPositioning(target, x0=x0, tcp_offset=tcp_offset, model_path=model_path)
+        self.kinematics: IiwaPositioning = IiwaPositioning(
+            target, x0=x0, tcp_offset=tcp_offset, model_path=model_path, joint_names=joint_names, site=site
+        )
         self.model = mujoco.MjModel.from_xml_path(str(self.kinematics.model_path))
         names = self.kinematics.joint_names
         joint_ids = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in names])
@@ -106,9 +113,9 @@ class IiwaTorque:
         self.n_joints: int = n
         self.state_dim: int = 2 * n
         self.action_dim: int = n
-        #: (7, 2) N·m, the torques' bounds (the environment protocol's name for the actions').
+        #: (n, 2) N·m, the torques' bounds (the environment protocol's name for the actions').
         self.joint_limits: np.ndarray = limits
-        #: (7, 2) degrees, the joints' range (hard stops in the simulation).
+        #: (n, 2) degrees, the joints' range (hard stops in the simulation).
         self.angle_limits: np.ndarray = self.kinematics.joint_limits.copy()
         self.target: np.ndarray = self.kinematics.target
         self.x0: np.ndarray = np.concatenate([self.kinematics.x0, np.zeros(n)])
@@ -119,8 +126,12 @@ class IiwaTorque:
         self._spec: Any = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self._data: Any = mujoco.MjData(self.model)
         threads = int(n_threads) if n_threads is not None else (os.cpu_count() or 1)
-        self._pool: Any = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
-        self._datas: list[Any] = [mujoco.MjData(self.model) for _ in range(max(1, threads if threads > 1 else 1))]
+        self._pool: Any = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)  # 0: this thread
+        self._datas: list[Any] = [mujoco.MjData(self.model) for _ in range(threads)]
+        # Where the angles and velocities sit in a full physics state (time, qpos, qvel, ...).
+        start = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_TIME)
+        self._q_in_state: np.ndarray = start + self._qpos
+        self._qdot_in_state: np.ndarray = start + self.model.nq + self._qvel
         self._state: np.ndarray = self._rest(self.x0)
 
     @classmethod
@@ -138,7 +149,7 @@ class IiwaTorque:
         return self.x0.copy()
 
     def step(self, u) -> np.ndarray:
-        """Holds the torques ``u`` (7,) N·m (clipped to their bounds) for ``step_time``;
+        """Holds the torques ``u`` (n,) N·m (clipped to their bounds) for ``step_time``;
         returns the state reached."""
         u = _finite_array("u", u, (self.action_dim,))
         states = self._advance(self._state[None], np.clip(u, self.joint_limits[:, 0], self.joint_limits[:, 1])[None])
@@ -146,7 +157,7 @@ class IiwaTorque:
         return self._measure(self._state[None])[0]
 
     def distance(self, x) -> float:
-        """Distance (mm) of the tool point to the target at the state ``x`` (14,)."""
+        """Distance (mm) of the tool point to the target at the state ``x`` (2n,)."""
         x = _finite_array("x", x, (self.state_dim,))
         return float(self.kinematics.distances(x[: self.n_joints]))
 
@@ -257,9 +268,5 @@ class IiwaTorque:
         return after
 
     def _measure(self, sim: np.ndarray) -> np.ndarray:
-        """The states (B, 14) of full physics states (B, nstate): degrees and degrees/s."""
-        offset = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_TIME)
-        nq = self.model.nq
-        q = sim[:, offset + self._qpos]
-        qdot = sim[:, offset + nq + self._qvel]
-        return np.degrees(np.concatenate([q, qdot], axis=1))
+        """The states (B, 2n) of full physics states (B, nstate): degrees and degrees/s."""
+        return np.degrees(np.concatenate([sim[:, self._q_in_state], sim[:, self._qdot_in_state]], axis=1))
