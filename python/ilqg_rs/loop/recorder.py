@@ -108,13 +108,13 @@ class Recorder:
     def _resume(self, log: RunLog) -> None:
         """Takes the completed rows, the rollouts of the iteration in progress and the
         learner's last state from ``log``."""
+        self.rows = log.rows  # a copy: the run appends to it
         start = log.records[0]
         state, state_line = start["learner"], log.line_numbers[0]
         told_line = state_line
         for record, number in zip(log.records[1:], log.line_numbers[1:], strict=True):
             kind = record["kind"]
             if kind == "update":
-                self.rows.append(Row.from_dict(record["row"]))
                 state, state_line = record["learner"], number
                 self.logged.clear()
                 self.told_states.clear()

@@ -61,6 +61,8 @@ class RunLog:
         self.path = os.fspath(path)
         #: The records, in order.
         self.records: list[dict[str, Any]] = []
+        # The rows of the update records, as their check read them.
+        self._rows: list[Row] = []
         #: The line number (from 1) of each record.
         self.line_numbers: list[int] = []
         #: Bytes of a torn last line (ignored; removed when opened to write).
@@ -102,6 +104,7 @@ class RunLog:
         """Reads and checks the records of ``data``; returns the length of its good part (all
         of it, or up to the torn last line)."""
         checker = RecordChecker()
+        self._rows = checker.rows
         good = 0
         self.sealed = True  # a new log's records carry checksums
         for line in lines(data):
@@ -170,12 +173,12 @@ class RunLog:
     @property
     def rows(self) -> list[Row]:
         """The rows of the iterations the log completed, in order."""
-        return [Row.from_dict(record["row"]) for record in self.records if record["kind"] == "update"]
+        return list(self._rows)
 
     @property
     def completed_iterations(self) -> int:
         """How many iterations the log completed."""
-        return sum(1 for record in self.records if record["kind"] == "update")
+        return len(self._rows)
 
     @property
     def last_state(self) -> dict[str, Any] | None:
@@ -226,6 +229,8 @@ class RunLog:
         os.fsync(self._handle.fileno())
         self.records.append(record)
         self.line_numbers.append(self.line_numbers[-1] + 1 if self.line_numbers else 1)
+        if record["kind"] == "update":
+            self._rows.append(Row.from_dict(record["row"]))
 
     def close(self) -> None:
         """Releases the lock and closes the file (a log opened to write). Idempotent."""

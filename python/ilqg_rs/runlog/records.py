@@ -134,7 +134,7 @@ class RecordChecker:
 
     def __init__(self) -> None:
         self.start: dict[str, Any] | None = None
-        self.completed = 0  # iterations with an update record
+        self.rows: list[Row] = []  # of the iterations with an update record, checked
         self.seen: set[tuple[int, str, int]] = set()
         self.told: set[int] = set()
         self.horizon = self.n = self.m = self.n_samples = 0
@@ -153,7 +153,7 @@ class RecordChecker:
             _require(isinstance(record.get("event"), str), "'event' is not a string")
             return
         iteration = record.get("iteration")
-        expected = self.completed + 1
+        expected = len(self.rows) + 1
         _require(_is_int(iteration), "'iteration' is not an integer")
         _require(iteration == expected, f"iteration {iteration} where iteration {expected} is in progress")
         if kind == "rollout":
@@ -180,7 +180,7 @@ class RecordChecker:
                 f"the row's 'total_rollouts' {row.total_rollouts} is below the previous row's {self.total_rollouts}",
             )
             _require(isinstance(record.get("learner"), dict), "'learner' is not an object")
-            self.completed += 1
+            self.rows.append(row)
             self.total_rollouts = row.total_rollouts
 
     def _start(self, record: dict[str, Any]) -> None:
